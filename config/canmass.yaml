@@ -1,0 +1,80 @@
+# canmass default configuration: the paper's GT sports car (Rhode & Gauterin 2012: a 7-speed
+# dual-clutch all-wheel-drive sports saloon, 2038 kg and 2340 kg test masses) on dbc/canmass.dbc.
+# Every number is SI with its unit in the key. `canmass check` validates this file with its DBC.
+dbc: ../dbc/canmass.dbc
+
+vehicle:
+  name: GT sports car (paper)
+  frontal_area_m2: 2.35
+  wheel_radius_m: 0.345            # dynamic rolling radius r_dyn
+  final_drive_ratio: 3.15
+  gear_ratios: [5.97, 3.31, 2.01, 1.37, 1.00, 0.81, 0.62]
+  # J_red,i: rotating inertia downstream of the clutch reduced to the wheels, per gear (eq. 12):
+  # 4 wheels 4.8 kg m^2 + gearbox input side 0.03 kg m^2 * (i_gear * i_final)^2
+  gear_inertia_kgm2: [15.4, 8.1, 6.0, 5.3, 5.1, 5.0, 4.9]
+  drivetrain_efficiency: 0.93
+  driven_axle: all
+  track_width_m: 1.66
+  mass_min_kg: 1500
+  mass_max_kg: 3200
+  mass_prior_kg: 2100
+
+force:
+  model: clutch_torque             # F = (T_clutch * i_gear * i_final * eta) / r_dyn
+
+environment:                       # used when no ambient signals are configured (eq. 15)
+  air_temperature_k: 293.15
+  air_pressure_pa: 101300
+
+signals:
+  clutch_torque: {message: EngineTorque, signal: ClutchTorque}
+  engine_torque: {message: EngineTorque, signal: EngineTorque}
+  engine_speed: {message: EngineTorque, signal: EngineSpeed}
+  gear: {message: Gearbox, signal: Gear}
+  vehicle_speed: {message: VehicleDynamics, signal: VehicleSpeed}
+  acceleration: {message: VehicleDynamics, signal: LongAccel}
+  wheel_speed_fl: {message: WheelSpeeds, signal: WheelSpeedFL}
+  wheel_speed_fr: {message: WheelSpeeds, signal: WheelSpeedFR}
+  wheel_speed_rl: {message: WheelSpeeds, signal: WheelSpeedRL}
+  wheel_speed_rr: {message: WheelSpeeds, signal: WheelSpeedRR}
+  brake:
+    - {message: Brake, signal: BrakePressed}
+  ambient_temperature: {message: Ambient, signal: AmbientTemperature}
+  ambient_pressure: {message: Ambient, signal: AmbientPressure}
+
+timeouts_s:
+  default: 0.5
+  ambient_temperature: 5.0
+  ambient_pressure: 5.0
+
+noise_std:                         # raw 1-sigma sensor noise, SI units
+  clutch_torque: 5.0               # N m
+  vehicle_speed: 0.05              # m/s
+  acceleration: 0.05               # m/s^2
+  wheel_speed: 0.05                # m/s
+
+filter:                            # paper IV-B: 3rd-order Butterworth, 1 Hz pass / 10 Hz stop
+  order: 3
+  cutoff_hz: 1.0
+  stopband_hz: 10.0
+
+gate:                              # paper IV-C driving-state observer, plus cornering and dilation
+  v_min_mps: 3.0
+  a_min_mps2: 0.05
+  slip_max: 0.05
+  lat_accel_max_mps2: 0.6
+  dilate_s: 2.0
+  startup_s: 2.0
+  shift_dilate_s: 1.0
+
+estimator:
+  method: tls                      # tls | rls
+  batch_s: 5.0
+  forgetting: 1.0
+  outlier_band_sigma: 2.5
+  outlier_passes: 5
+  valid_rel_std: 0.01
+
+output:
+  message: MassEstimate
+  period_s: 1.0

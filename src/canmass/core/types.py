@@ -1,0 +1,50 @@
+"""Value types shared by every stage of the core and by the shell."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from enum import IntEnum
+from typing import Any, Protocol
+
+
+class Status(IntEnum):
+    """What a consumer of ``MassEstimate`` may do with the mass.
+
+    The numeric values are the wire values of the ``Status`` signal in ``dbc/canmass.dbc``.
+    """
+
+    NO_DATA = 0  #: nothing usable yet; the mass is the configured default/prior
+    CONVERGING = 1  #: an estimate exists but its uncertainty is still too large to rely on
+    VALID = 2  #: converged; ``mass_std_kg`` is an honest 1-sigma uncertainty
+    LOAD_CHANGE = 3  #: a jump in mass was detected; re-converging on the new load
+    STALE = 4  #: input frames stopped (timeout); the last estimate is held
+    FAULT = 5  #: the bus or an input is faulty (interface down, implausible signals)
+    OUT_OF_RANGE = 6  #: the solution left ``mass_min_kg..mass_max_kg``; the mass is clamped
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One mass estimate, as published on the bus and written as a JSON line."""
+
+    t: float  #: data time (the frames' timestamp base), s
+    mass_kg: float
+    mass_std_kg: float
+    status: Status
+    updates: int  #: number of batches the solver has accepted so far
+
+    def to_json_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["status"] = self.status.name
+        return d
+
+
+class FrameLike(Protocol):
+    """What the core reads of a CAN frame; ``can.Message`` satisfies it."""
+
+    timestamp: float
+    arbitration_id: int
+    data: bytes | bytearray
+    dlc: int
+    is_extended_id: bool
+    is_remote_frame: bool
+    is_error_frame: bool
