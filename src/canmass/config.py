@@ -3,7 +3,7 @@
 ``load_config(path)`` reads and validates the YAML (not the DBC: see ``canmass.dbc`` and
 ``canmass check``) and returns a frozen ``Config``. Every problem is reported as a ``Problem``
 ``FILE:KEY: reason``; ``load_config`` raises ``ConfigError`` carrying all of them at once, so a user
-fixes a file in one round. All numbers inside a ``Config`` are SI; keys carry their unit in the name.
+fixes a file in one round. All numbers inside a ``Config`` are SI; keys carry their unit.
 """
 
 from __future__ import annotations
@@ -176,7 +176,9 @@ class Config:
     path: Path  #: the YAML file (for messages)
     dbc: str  #: ``opendbc:NAME`` or an absolute path
     force_model: str
-    signals: Mapping[str, tuple[SignalSource, ...]]  #: role → its sources (one, or several for brake)
+    signals: Mapping[
+        str, tuple[SignalSource, ...]
+    ]  #: role → its sources (one, or several for brake)
     vehicle: Vehicle
     environment: Environment = Environment()
     filter: FilterSettings = FilterSettings()
@@ -195,7 +197,9 @@ class Config:
 
     def noise(self, role: str) -> float:
         key = "wheel_speed" if role.startswith("wheel_speed") else role
-        return float(self.noise_std.get(role, self.noise_std.get(key, DEFAULT_NOISE_STD.get(key, 0.0))))
+        return float(
+            self.noise_std.get(role, self.noise_std.get(key, DEFAULT_NOISE_STD.get(key, 0.0)))
+        )
 
     def has(self, role: str) -> bool:
         return role in self.signals
@@ -277,8 +281,9 @@ class _Reader:
             return ()
         return tuple(float(x) for x in v)
 
-    def choice(self, m: Mapping[str, Any], key: str, prefix: str, choices: tuple[str, ...],
-               default: str) -> str:
+    def choice(
+        self, m: Mapping[str, Any], key: str, prefix: str, choices: tuple[str, ...], default: str
+    ) -> str:
         full = f"{prefix}.{key}" if prefix else key
         v = m.get(key, default)
         if v not in choices:
@@ -317,21 +322,44 @@ def _parse_source(r: _Reader, role: str, entry: Any, key: str) -> SignalSource |
                 unit = None
             else:
                 if conv.si_unit != ROLE_UNITS[role]:
-                    r.err(f"{key}.unit", f"{unit!r} is {conv.si_unit}, role {role} needs "
-                          f"{ROLE_UNITS[role]}")
+                    r.err(
+                        f"{key}.unit",
+                        f"{unit!r} is {conv.si_unit}, role {role} needs {ROLE_UNITS[role]}",
+                    )
                     unit = None
     if not ok:
         return None
-    return SignalSource(role, entry["message"], entry["signal"],
-                        1.0 if scale is None else scale, 0.0 if offset is None else offset, unit)
+    return SignalSource(
+        role,
+        entry["message"],
+        entry["signal"],
+        1.0 if scale is None else scale,
+        0.0 if offset is None else offset,
+        unit,
+    )
 
 
 def parse_config(data: Any, path: Path) -> Config:
     """Validate a parsed YAML document; raise ``ConfigError`` with every problem found."""
     r = _Reader(path)
     top = r.mapping(data, "(top level)")
-    known_top = {"dbc", "vehicle", "force", "signals", "environment", "filter", "gate", "estimator",
-                 "output", "timeouts_s", "noise_std", "rate_hz", "rows_hz", "name", "description"}
+    known_top = {
+        "dbc",
+        "vehicle",
+        "force",
+        "signals",
+        "environment",
+        "filter",
+        "gate",
+        "estimator",
+        "output",
+        "timeouts_s",
+        "noise_std",
+        "rate_hz",
+        "rows_hz",
+        "name",
+        "description",
+    }
     r.unknown_keys(top, "", known_top)
 
     dbc = top.get("dbc")
@@ -362,8 +390,10 @@ def parse_config(data: Any, path: Path) -> Config:
         if isinstance(entry, list) and role not in LIST_ROLES:
             r.err(key, "only brake may list several sources")
             continue
-        srcs = [_parse_source(r, role, e, f"{key}[{i}]" if isinstance(entry, list) else key)
-                for i, e in enumerate(entries)]
+        srcs = [
+            _parse_source(r, role, e, f"{key}[{i}]" if isinstance(entry, list) else key)
+            for i, e in enumerate(entries)
+        ]
         if srcs and all(s is not None for s in srcs):
             signals[role] = tuple(s for s in srcs if s is not None)
     for role in FORCE_MODELS[model]:
@@ -384,8 +414,9 @@ def parse_config(data: Any, path: Path) -> Config:
     prior = r.number(v, "mass_prior_kg", p, None, lo=50.0, hi=100_000.0)
     if prior is not None and mmin is not None and mmax is not None and not mmin <= prior <= mmax:
         r.err("vehicle.mass_prior_kg", f"{prior:g} lies outside mass_min_kg..mass_max_kg")
-    final = r.number(v, "final_drive_ratio", p, 1.0, lo=0.1, hi=50.0,
-                     required=model == "clutch_torque")
+    final = r.number(
+        v, "final_drive_ratio", p, 1.0, lo=0.1, hi=50.0, required=model == "clutch_torque"
+    )
     ratios = r.numbers(v, "gear_ratios", p)
     inertia = r.numbers(v, "gear_inertia_kgm2", p)
     if model == "clutch_torque" and not ratios:
@@ -393,8 +424,10 @@ def parse_config(data: Any, path: Path) -> Config:
     if any(x <= 0 for x in ratios):
         r.err("vehicle.gear_ratios", "must all be > 0")
     if inertia and len(inertia) != len(ratios):
-        r.err("vehicle.gear_inertia_kgm2", f"has {len(inertia)} entries, gear_ratios has "
-              f"{len(ratios)}")
+        r.err(
+            "vehicle.gear_inertia_kgm2",
+            f"has {len(inertia)} entries, gear_ratios has {len(ratios)}",
+        )
     if any(x < 0 for x in inertia):
         r.err("vehicle.gear_inertia_kgm2", "must all be >= 0")
     vehicle = Vehicle(
@@ -416,10 +449,14 @@ def parse_config(data: Any, path: Path) -> Config:
     env_m = r.mapping(top.get("environment"), "environment")
     r.unknown_keys(env_m, "environment", set(Environment.__dataclass_fields__))
     env = Environment(
-        air_temperature_k=r.number(env_m, "air_temperature_k", "environment", 293.15,
-                                   lo=200.0, hi=350.0) or 293.15,
-        air_pressure_pa=r.number(env_m, "air_pressure_pa", "environment", 101_300.0,
-                                 lo=50_000.0, hi=120_000.0) or 101_300.0,
+        air_temperature_k=r.number(
+            env_m, "air_temperature_k", "environment", 293.15, lo=200.0, hi=350.0
+        )
+        or 293.15,
+        air_pressure_pa=r.number(
+            env_m, "air_pressure_pa", "environment", 101_300.0, lo=50_000.0, hi=120_000.0
+        )
+        or 101_300.0,
     )
 
     f_m = r.mapping(top.get("filter"), "filter")
@@ -434,9 +471,12 @@ def parse_config(data: Any, path: Path) -> Config:
     g_m = r.mapping(top.get("gate"), "gate")
     r.unknown_keys(g_m, "gate", set(GateSettings.__dataclass_fields__))
     gd = GateSettings()
-    gate = GateSettings(**{
-        k: r.number(g_m, k, "gate", getattr(gd, k), lo=0.0) for k in GateSettings.__dataclass_fields__
-    })
+    gate = GateSettings(
+        **{
+            k: r.number(g_m, k, "gate", getattr(gd, k), lo=0.0)
+            for k in GateSettings.__dataclass_fields__
+        }
+    )
 
     e_raw = top.get("estimator", {})
     if isinstance(e_raw, str):
@@ -447,15 +487,22 @@ def parse_config(data: Any, path: Path) -> Config:
     est = EstimatorSettings(
         method=r.choice(e_m, "method", "estimator", ESTIMATORS, "tls"),
         batch_s=r.number(e_m, "batch_s", "estimator", ed.batch_s, lo=0.5, hi=600.0) or ed.batch_s,
-        forgetting=r.number(e_m, "forgetting", "estimator", ed.forgetting, lo=0.5, hi=1.0,
-                            open_lo=True) or ed.forgetting,
-        outlier_band_sigma=r.number(e_m, "outlier_band_sigma", "estimator",
-                                    ed.outlier_band_sigma, lo=1.0, hi=10.0) or ed.outlier_band_sigma,
-        outlier_passes=int(r.number(e_m, "outlier_passes", "estimator", ed.outlier_passes,
-                                    lo=0, hi=50) or 0),
+        forgetting=r.number(
+            e_m, "forgetting", "estimator", ed.forgetting, lo=0.5, hi=1.0, open_lo=True
+        )
+        or ed.forgetting,
+        outlier_band_sigma=r.number(
+            e_m, "outlier_band_sigma", "estimator", ed.outlier_band_sigma, lo=1.0, hi=10.0
+        )
+        or ed.outlier_band_sigma,
+        outlier_passes=int(
+            r.number(e_m, "outlier_passes", "estimator", ed.outlier_passes, lo=0, hi=50) or 0
+        ),
         excitation_max=r.number(e_m, "excitation_max", "estimator", None, lo=0.0, open_lo=True),
-        valid_rel_std=r.number(e_m, "valid_rel_std", "estimator", ed.valid_rel_std, lo=0.0,
-                               hi=1.0, open_lo=True) or ed.valid_rel_std,
+        valid_rel_std=r.number(
+            e_m, "valid_rel_std", "estimator", ed.valid_rel_std, lo=0.0, hi=1.0, open_lo=True
+        )
+        or ed.valid_rel_std,
         min_updates=int(r.number(e_m, "min_updates", "estimator", ed.min_updates, lo=1) or 1),
         load_change=bool(e_m.get("load_change", ed.load_change)),
     )
@@ -499,9 +546,22 @@ def parse_config(data: Any, path: Path) -> Config:
     if errors:
         raise ConfigError(r.problems)
     cfg = Config(
-        path=path, dbc=dbc_ref, force_model=model, signals=signals, vehicle=vehicle,
-        environment=env, filter=filt, gate=gate, estimator=est, output=out, rate_hz=rate,
-        rows_hz=rows, timeouts_s=timeouts, noise_std=noise, raw=top, warnings=tuple(r.problems),
+        path=path,
+        dbc=dbc_ref,
+        force_model=model,
+        signals=signals,
+        vehicle=vehicle,
+        environment=env,
+        filter=filt,
+        gate=gate,
+        estimator=est,
+        output=out,
+        rate_hz=rate,
+        rows_hz=rows,
+        timeouts_s=timeouts,
+        noise_std=noise,
+        raw=top,
+        warnings=tuple(r.problems),
     )
     return cfg
 

@@ -43,8 +43,9 @@ def resolve(ref: str) -> Path:
         try:
             import opendbc  # type: ignore[import-not-found]
         except ImportError:
-            raise DbcError(ref, None, "the opendbc package is not installed "
-                           "(pip install 'canmass[opendbc]')") from None
+            raise DbcError(
+                ref, None, "the opendbc package is not installed (pip install 'canmass[opendbc]')"
+            ) from None
         base = Path(opendbc.__file__).parent / "dbc"
         return base / name
     return Path(ref)
