@@ -1,9 +1,19 @@
 """Loading DBC files the way users meet them: strict where possible, clear errors where not.
 
 ``load_dbc(ref)`` accepts a path or ``opendbc:NAME`` (resolved from the installed ``opendbc``
-package). A DBC that cantools rejects only for its strict checks (overlapping signals and the like)
-is loaded with ``strict=False`` and a warning; one it cannot parse raises ``DbcError`` with the
-file, the line and cantools' reason.
+package; ``opendbc:NAME_generated`` is composed from opendbc's generator templates and their
+``CM_ "IMPORT …"`` includes, like opendbc's own generator does).
+
+The order of attempts, each one only when the previous failed:
+
+1. cantools ``strict=True``;
+2. cantools ``strict=False`` (overlapping signals, signals that do not fit their message) with a
+   warning naming the message's ``BO_`` line;
+3. small text repairs of defects found in published DBCs, each reported as a warning
+   ``FILE:LINE: what was wrong; what was done`` (see ``repair_dbc_text``), then 1 and 2 again;
+4. otherwise ``DbcError(file, line, reason)``.
+
+Repairs never add or remove lines, so every line number refers to the file as the user has it.
 """
 
 from __future__ import annotations
@@ -34,49 +44,513 @@ class LoadedDbc:
     warnings: list[str] = field(default_factory=list)
 
 
+# --------------------------------------------------------------------------------------------
+# finding and reading the text
+
+
+@dataclass
+class _Part:
+    """Lines ``start .. start+count-1`` (1-based) of the composed text come from ``file``."""
+
+    start: int
+    count: int
+    file: str
+    file_start: int
+
+
+@dataclass
+class _Source:
+    text: str
+    path: Path
+    label: str
+    parts: list[_Part]
+
+    def where(self, line: int | None) -> tuple[str, int | None]:
+        """Map a line of the (possibly composed) text to ``(file, line)`` the user can open."""
+        if line is None:
+            return self.label, None
+        for p in self.parts:
+            if p.start <= line < p.start + p.count:
+                return p.file, p.file_start + line - p.start
+        return self.label, line
+
+
+def _opendbc_dir() -> Path:
+    try:
+        import opendbc  # type: ignore[import-not-found]
+    except ImportError:
+        raise DbcError(
+            "opendbc:",
+            None,
+            "the opendbc package is not installed (pip install 'canmass[opendbc]')",
+        ) from None
+    return Path(opendbc.__file__).parent / "dbc"
+
+
 def resolve(ref: str) -> Path:
-    """Turn ``opendbc:NAME`` or a path into a file path (not checked for existence)."""
+    """Turn ``opendbc:NAME`` or a path into a file path (not checked for existence).
+
+    For ``opendbc:NAME_generated`` that opendbc does not ship as a file, this is the generator
+    template ``generator/<make>/NAME.dbc`` when one exists.
+    """
     if ref.startswith("opendbc:"):
         name = ref.split(":", 1)[1]
         if not name.endswith(".dbc"):
             name += ".dbc"
-        try:
-            import opendbc  # type: ignore[import-not-found]
-        except ImportError:
-            raise DbcError(
-                ref, None, "the opendbc package is not installed (pip install 'canmass[opendbc]')"
-            ) from None
-        base = Path(opendbc.__file__).parent / "dbc"
-        return base / name
+        base = _opendbc_dir()
+        direct = base / name
+        if not direct.is_file() and name.endswith("_generated.dbc"):
+            template = name.replace("_generated.dbc", ".dbc")
+            found = sorted((base / "generator").glob(f"*/{template}"))
+            if found:
+                return found[0]
+        return direct
     return Path(ref)
 
 
-_LINE_RE = re.compile(r"line (\d+)")
-
-
-def load_dbc(ref: str | Path) -> LoadedDbc:
-    """Load a DBC; see the module docstring for the fallbacks and errors."""
-    path = resolve(str(ref))
-    label = str(ref)
-    if not path.is_file():
-        raise DbcError(label, None, "no such DBC file")
-    warnings: list[str] = []
-    try:
-        db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-    except Exception as strict_error:  # cantools wraps strict-check failures like parse errors
+def _decode(raw: bytes) -> str:
+    for enc in ("utf-8", "cp1252"):
         try:
-            db = cantools.database.load_file(str(path), database_format="dbc", strict=False)
-        except Exception as e:
-            raise _parse_error(label, e) from None
-        warnings.append(f"{label}: loaded with strict=False: {_reason(strict_error)}")
-    return LoadedDbc(db, path, warnings)
+            return raw.decode(enc)
+        except UnicodeDecodeError:
+            continue
+    return raw.decode("latin-1")
+
+
+def _read(path: Path, label: str) -> str:
+    try:
+        return _decode(path.read_bytes())
+    except FileNotFoundError:
+        raise DbcError(label, None, "no such DBC file") from None
+    except IsADirectoryError:
+        raise DbcError(label, None, "is a directory, not a DBC file") from None
+    except OSError as e:
+        raise DbcError(label, None, f"cannot read: {e.strerror or e}") from None
+
+
+_IMPORT_RE = re.compile(r'^CM_ "IMPORT (.*?)";[ \t]*\r?\n', re.MULTILINE)
+
+
+def _lines(text: str) -> int:
+    return text.count("\n") + (0 if text.endswith("\n") or not text else 1)
+
+
+def _compose_generated(path: Path) -> tuple[str, list[_Part]]:
+    """Compose an opendbc generator template with its includes (its ``_generated`` file)."""
+    core = _read(path, str(path))
+    chunks: list[tuple[str, str | None]] = [('CM_ "AUTOGENERATED FILE, DO NOT EDIT";\n', None)]
+    for inc in _IMPORT_RE.findall(core):
+        inc_path = path.parent / inc
+        chunks.append((f'\n\nCM_ "Imported file {inc} starts here";\n', None))
+        chunks.append((_read(inc_path, f"{path}: IMPORT {inc}"), str(inc_path)))
+    chunks.append((f'\nCM_ "{path.name} starts here";\n', None))
+    # keep the template's line numbers: blank the IMPORT lines instead of removing them
+    chunks.append((_IMPORT_RE.sub("\n", core), str(path)))
+    text = ""
+    parts: list[_Part] = []
+    for chunk, file in chunks:
+        if text and not text.endswith("\n"):
+            text += "\n"
+        start = text.count("\n") + 1
+        text += chunk
+        if file is not None:
+            parts.append(_Part(start, _lines(chunk), file, 1))
+    return text, parts
+
+
+def _opendbc_generate(label: str) -> str:
+    """The ``_generated`` DBC as opendbc's own generator composes it (in memory)."""
+    name = label.split(":", 1)[1].removesuffix(".dbc")
+    try:
+        from opendbc.dbc.generator.generator import (  # type: ignore[import-not-found]
+            generate_all,
+        )
+
+        return generate_all()[name]
+    except Exception as e:
+        raise DbcError(label, None, f"opendbc cannot generate it: {e}") from None
+
+
+def _source(ref: str | Path) -> _Source:
+    label = str(ref)
+    path = resolve(label)
+    is_generated = (
+        label.startswith("opendbc:")
+        and path.parent.parent.name == "generator"
+        and not label.split(":", 1)[1].removesuffix(".dbc").endswith(path.stem)
+    )
+    if not path.exists():
+        raise DbcError(label, None, "no such DBC file")
+    if is_generated:
+        try:
+            text, parts = _compose_generated(path)
+        except DbcError:
+            # an include that opendbc's generator scripts produce: ask opendbc itself
+            text, parts = _opendbc_generate(label), []
+        return _Source(text, path, label, parts)
+    text = _read(path, label)
+    return _Source(text, path, label, [])
+
+
+# --------------------------------------------------------------------------------------------
+# loading
+
+
+_LINE_RE = re.compile(r"line (\d+)")
+_SYNTAX_RE = re.compile(r"Invalid syntax at line (\d+), column (\d+): (.*)", re.DOTALL)
+_IN_MESSAGE_RE = re.compile(r"in message (\S+?)\.?\s*$")
+
+
+def _load(text: str, strict: bool) -> tuple[cantools.database.Database | None, Exception | None]:
+    try:
+        db = cantools.database.load_string(text, database_format="dbc", strict=strict)
+    except Exception as e:  # cantools wraps every failure in UnsupportedDatabaseFormatError
+        return None, e
+    return db, None  # type: ignore[return-value]
 
 
 def _reason(e: Exception) -> str:
-    return str(e).replace("DBC: ", "").strip().strip('"')
+    text = str(e)
+    if text.startswith("DBC: "):
+        text = text[5:]
+    return text.strip().strip('"').strip()
 
 
-def _parse_error(label: str, e: Exception) -> DbcError:
-    text = _reason(e)
-    m = _LINE_RE.search(text)
-    return DbcError(label, int(m.group(1)) if m else None, f"cantools cannot load it: {text}")
+def _message_line(text: str, reason: str) -> int | None:
+    """The line of ``BO_ … NAME:`` when a cantools reason names a message."""
+    m = _IN_MESSAGE_RE.search(reason)
+    if not m:
+        return None
+    pat = re.compile(rf"^BO_\s+\d+\s+{re.escape(m.group(1))}\s*:", re.MULTILINE)
+    hit = pat.search(text)
+    return text.count("\n", 0, hit.start()) + 1 if hit else None
+
+
+def _error_location(text: str, e: Exception) -> tuple[int | None, str]:
+    """``(line, reason)`` for a cantools failure, in words a user can act on."""
+    reason = _reason(e)
+    m = _SYNTAX_RE.match(reason)
+    if m:
+        shown = m.group(3).strip().strip('"')
+        return int(m.group(1)), f"invalid DBC syntax at column {m.group(2)}: {shown}"
+    if reason.startswith(("unused VAL_", "unused SIG_VALTYPE_")):
+        first = reason.splitlines()[1].strip() if "\n" in reason else reason
+        pat = re.compile(rf"^\s*{re.escape(first)}\b", re.MULTILINE)
+        hit = pat.search(text)
+        line = text.count("\n", 0, hit.start()) + 1 if hit else None
+        return line, f"{first} names a signal that no message defines"
+    m3 = re.match(r"Standard frame id 0x([0-9a-fA-F]+) is more than 11 bits", reason)
+    if m3 and int(m3.group(1), 16) >= 1 << 29:
+        fid = int(m3.group(1), 16)
+        reason = (
+            f"frame id {fid} (0x{fid:X}) is wider than 29 bits and lacks the extended flag "
+            "0x80000000: not a CAN id"
+        )
+        return _message_line(text, _reason(e)), reason
+    line = _message_line(text, reason)
+    if line is None:
+        m2 = _LINE_RE.search(reason)
+        line = int(m2.group(1)) if m2 else None
+    return line, reason
+
+
+def load_dbc(ref: str | Path) -> LoadedDbc:
+    """Load a DBC; see the module docstring for the fallbacks, repairs and errors."""
+    src = _source(ref)
+    warnings: list[str] = []
+
+    def fmt(line: int | None, reason: str) -> str:
+        file, ln = src.where(line)
+        return f"{file}:{ln}: {reason}" if ln else f"{file}: {reason}"
+
+    def attempt(text: str) -> tuple[cantools.database.Database | None, Exception | None]:
+        db, err = _load(text, strict=True)
+        if db is not None:
+            return db, None
+        assert err is not None
+        db, err2 = _load(text, strict=False)
+        if db is not None:
+            line, reason = _error_location(text, err)
+            warnings.append(fmt(line, f"warning: loaded with strict=False: {reason}"))
+            return db, None
+        return None, err2
+
+    db, err = attempt(src.text)
+    if db is None:
+        repaired, notes = repair_dbc_text(src.text)
+        if not notes:
+            assert err is not None
+            line, reason = _error_location(src.text, err)
+            file, ln = src.where(line)
+            raise DbcError(file, ln, f"cantools cannot load it: {reason}")
+        warnings.extend(fmt(ln, f"warning: {what}") for ln, what in notes)
+        db, err = attempt(repaired)
+        if db is None:
+            assert err is not None
+            line, reason = _error_location(repaired, err)
+            file, ln = src.where(line)
+            raise DbcError(file, ln, f"cantools cannot load it (even after repairs): {reason}")
+    if not db.messages:
+        warnings.append(fmt(None, "warning: the DBC defines no messages"))
+    return LoadedDbc(db, src.path, warnings)
+
+
+# --------------------------------------------------------------------------------------------
+# repairs
+
+
+_NAME = r"[A-Za-z0-9_]+"
+_BO_RE = re.compile(r"^(BO_\s+)(\d+)(\s+)(" + _NAME + r")(\s*:)")
+_SG_RE = re.compile(r"^(\s+SG_\s+)(" + _NAME + r")(\s+(?:M|m\d+M?)?\s*:)")
+_LEADING_DOT_RE = re.compile(r"(?<=[(,\[|])(-?)\.(\d)")
+#: Statements that refer to a message by id (group 2) and, for the signal ones, a signal (group 4).
+_ID_REF_RE = re.compile(
+    r"^(\s*(?:CM_\s+(?:BO_|SG_)|BA_\s+\"[^\"]*\"\s+(?:BO_|SG_)|VAL_|SIG_VALTYPE_|SG_MUL_VAL_"
+    r"|BO_TX_BU_|SIG_GROUP_|BA_REL_\s+\"[^\"]*\"\s+BU_SG_REL_\s+\S+\s+SG_)\s+)(\d+)(\b)"
+)
+_SIG_REF_RE = re.compile(
+    r"^(\s*(?:CM_\s+SG_|BA_\s+\"[^\"]*\"\s+SG_|VAL_|SIG_VALTYPE_|SG_MUL_VAL_)\s+\d+\s+)("
+    + _NAME
+    + r")\b"
+)
+_EXT_FLAG = 0x80000000
+
+
+def _statement_end(lines: list[str], i: int) -> tuple[int, bool]:
+    """Index of the last line of the statement starting at line ``i``, and whether a ``;``
+    ends it (else it ends before the next line that starts with a DBC keyword).
+
+    Quoted strings (which may span lines, with ``\\"`` escapes) are skipped.
+    """
+    in_str = False
+    j = i
+    while j < len(lines):
+        s = lines[j]
+        k = 0
+        while k < len(s):
+            c = s[k]
+            if in_str:
+                if c == "\\":
+                    k += 1
+                elif c == '"':
+                    in_str = False
+            elif c == '"':
+                in_str = True
+            elif c == ";":
+                return j, True
+            k += 1
+        if not in_str and _is_keyword_line(lines[j + 1] if j + 1 < len(lines) else ""):
+            return j, False
+        j += 1
+    last = len(lines) - 1
+    while last > i and not lines[last].strip():
+        last -= 1
+    return last, False
+
+
+_KEYWORDS = re.compile(
+    r"^\s*(VERSION|NS_|BS_|BU_|BO_|SG_|CM_|BA_DEF_|BA_DEF_DEF_|BA_|VAL_|VAL_TABLE_|SIG_VALTYPE_|"
+    r"SG_MUL_VAL_|BO_TX_BU_|SIG_GROUP_|EV_|ENVVAR_DATA_|BA_DEF_REL_|BA_REL_|BU_SG_REL_)\b"
+)
+
+
+def _is_keyword_line(s: str) -> bool:
+    return bool(_KEYWORDS.match(s))
+
+
+def _comment_span(lines: list[str], i: int) -> tuple[int, int | None, bool]:
+    """For the ``CM_`` statement at line ``i``: the line and column of its string's closing
+    quote (``None`` when it has no string) and whether a ``;`` follows it.
+
+    The string may span lines and contain ``\\"`` escapes.
+    """
+    j, k = i, lines[i].find('"')
+    if k < 0:
+        return i, None, ";" in lines[i]
+    k += 1
+    while j < len(lines):
+        s = lines[j]
+        while k < len(s):
+            if s[k] == "\\":
+                k += 2
+                continue
+            if s[k] == '"':
+                rest = s[k + 1 :].strip()
+                nxt = lines[j + 1].strip() if not rest and j + 1 < len(lines) else ""
+                return j, k, rest.startswith(";") or nxt.startswith(";")
+            k += 1
+        j, k = j + 1, 0
+    return len(lines) - 1, None, True
+
+
+def repair_dbc_text(text: str) -> tuple[str, list[tuple[int, str]]]:
+    """Fix defects of published DBCs that cantools rejects; return the text and the notes.
+
+    Each note is ``(line, "what was wrong; what was done")``. The repairs, all keeping the number
+    of lines:
+
+    - numbers written ``.25`` / ``-.5`` in ``SG_`` lines → ``0.25`` / ``-0.5``;
+    - ``CM_ SG_ <id> "…"`` without a signal name (Honda) → the comment is dropped;
+    - ``CM_ <id> "…"`` (a message comment without ``BO_``) → ``CM_ BO_ <id> "…"``;
+    - a comment whose closing quote has no ``;`` → ``;`` added;
+    - ``VAL_`` / ``SIG_VALTYPE_`` for a signal (or message) the DBC does not define → dropped;
+    - a standard (11-bit) frame id above 0x7FF, i.e. a 29-bit id without the extended flag
+      ``0x80000000`` → flagged as extended, in every statement that names the id;
+    - a message or signal name starting with a digit (``2017_5``) → prefixed with ``_``, also in
+      the statements that name the signal.
+    """
+    lines = text.split("\n")
+    notes: list[tuple[int, str]] = []
+
+    # pass 1: what the DBC defines
+    defined: dict[int, set[str]] = {}
+    current: int | None = None
+    for s in lines:
+        m = _BO_RE.match(s)
+        if m:
+            current = int(m.group(2))
+            defined.setdefault(current, set())
+            continue
+        m = _SG_RE.match(s)
+        if m and current is not None:
+            defined[current].add(m.group(2))
+        elif s.strip() and not s.startswith((" ", "\t")):
+            current = None
+
+    unflagged = {i for i in defined if 0x7FF < i < _EXT_FLAG}
+    bad_ids = {i for i in unflagged if i >= 1 << 29}
+    renamed: dict[int, dict[str, str]] = {}
+    for i, names in defined.items():
+        for n in names:
+            if n[0].isdigit():
+                renamed.setdefault(i, {})[n] = "_" + n
+
+    def blank(first: int, last: int) -> None:
+        for k in range(first, last + 1):
+            lines[k] = ""
+
+    def rewrite_refs(s: str) -> str:
+        """Flag unflagged 29-bit ids and rename digit-first signals where a statement names them."""
+        m_ref = _ID_REF_RE.match(s)
+        if not m_ref:
+            return s
+        ref_id = int(m_ref.group(2))
+        if ref_id in unflagged and ref_id not in bad_ids:
+            s = m_ref.group(1) + str(ref_id | _EXT_FLAG) + s[m_ref.end(2) :]
+        sig = _SIG_REF_RE.match(s)
+        if sig and sig.group(2) in renamed.get(ref_id, {}):
+            s = sig.group(1) + renamed[ref_id][sig.group(2)] + s[sig.end(2) :]
+        return s
+
+    i = 0
+    current = None
+    while i < len(lines):
+        s = lines[i]
+        ln = i + 1
+        stripped = s.lstrip()
+        m = _BO_RE.match(s)
+        if m:
+            current = int(m.group(2))
+            name = m.group(4)
+            new_id = current
+            if current in unflagged and current not in bad_ids:
+                new_id = current | _EXT_FLAG
+                notes.append(
+                    (
+                        ln,
+                        f"frame id {current} (0x{current:X}) is above 0x7FF without the "
+                        f"extended flag; read as the 29-bit id 0x{current:X} "
+                        f"(DBC id {new_id})",
+                    )
+                )
+            new_name = name
+            if name[0].isdigit():
+                new_name = "_" + name
+                notes.append(
+                    (ln, f"message name {name!r} starts with a digit; renamed {new_name!r}")
+                )
+            if new_id != current or new_name != name:
+                lines[i] = (
+                    m.group(1) + str(new_id) + m.group(3) + new_name + m.group(5) + s[m.end() :]
+                )
+            i += 1
+            continue
+        m = _SG_RE.match(s)
+        if m and current is not None:
+            fixed = s
+            name = m.group(2)
+            if name in renamed.get(current, {}):
+                fixed = m.group(1) + renamed[current][name] + m.group(3) + s[m.end() :]
+                notes.append(
+                    (ln, f"signal name {name!r} starts with a digit; renamed {'_' + name!r}")
+                )
+            fixed2 = _LEADING_DOT_RE.sub(r"\g<1>0.\2", fixed)
+            if fixed2 != fixed:
+                notes.append((ln, "number written without a leading 0 (like .25); read as 0.25"))
+            lines[i] = fixed2
+            i += 1
+            continue
+        if stripped and not s.startswith((" ", "\t")):
+            current = None
+
+        if stripped.startswith("CM_"):
+            end, close, has_semi = _comment_span(lines, i)
+            m_sg = re.match(r'^(\s*CM_\s+SG_\s+)(\d+)\s+"', s)
+            m_bare = re.match(r'^(\s*CM_\s+)(\d+)(\s+")', s)
+            if m_sg:
+                notes.append(
+                    (
+                        ln,
+                        f"signal comment CM_ SG_ {m_sg.group(2)} has no signal name; "
+                        "comment dropped",
+                    )
+                )
+                blank(i, end)
+                i = end + 1
+                continue
+            if m_bare:
+                lines[i] = m_bare.group(1) + "BO_ " + m_bare.group(2) + s[m_bare.end(2) :]
+                notes.append(
+                    (ln, f"message comment CM_ {m_bare.group(2)} lacks BO_; read as CM_ BO_")
+                )
+            else:
+                lines[i] = rewrite_refs(lines[i])
+            if close is not None and not has_semi:
+                lines[end] = lines[end][: close + 1] + ";" + lines[end][close + 1 :]
+                notes.append((end + 1, "comment not ended by ';'; ';' added"))
+            i = end + 1
+            continue
+
+        m_ref = _ID_REF_RE.match(s)
+        if m_ref:
+            ref_id = int(m_ref.group(2))
+            kw = stripped.split()[0]
+            end, has_semi = (
+                _statement_end(lines, i) if kw in ("VAL_", "SIG_VALTYPE_") else (i, True)
+            )
+            if kw in ("VAL_", "SIG_VALTYPE_"):
+                sig = _SIG_REF_RE.match(s)
+                sname = sig.group(2) if sig else ""
+                known = defined.get(ref_id)
+                if known is None or (
+                    sname not in known and sname not in renamed.get(ref_id, {}).values()
+                ):
+                    what = "message" if known is None else "signal"
+                    notes.append(
+                        (
+                            ln,
+                            f"{kw} {ref_id} {sname} names a {what} the DBC does not define; "
+                            "dropped",
+                        )
+                    )
+                    blank(i, end)
+                    i = end + 1
+                    continue
+            lines[i] = rewrite_refs(s)
+            if not has_semi:
+                lines[end] = lines[end].rstrip() + " ;"
+                notes.append((end + 1, f"{kw} statement not ended by ';'; ';' added"))
+            i = end + 1
+            continue
+        i += 1
+    return "\n".join(lines), notes
