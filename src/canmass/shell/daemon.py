@@ -1,0 +1,443 @@
+"""The receive/publish loop of ``canmass run``: bus → core ``Pipeline`` → ``MassEstimate``.
+
+One loop, one thread. Each ``step``:
+
+* receives the frames that are waiting (kernel filters leave only the configured IDs) and feeds
+  them, with their own timestamps, to the core ``Pipeline`` — the same object ``canmass replay``
+  drives, so a recorded log replays to the estimates the daemon published;
+* every ``output.period_s`` of the monotonic clock, asks ``pipeline.poll(now)`` for the current
+  estimate (``now`` mapped into the frames' time base) and publishes it as ``MassEstimate``, also
+  while ``NO_DATA``/``STALE``/``FAULT``; ``--jsonl`` gets the same record as a line;
+* sends ``WATCHDOG=1`` at half the watchdog period and saves the state every ``state_interval_s``.
+
+Bus faults never end the loop: ENETDOWN → ``FAULT`` until a frame arrives or a send succeeds;
+ENODEV → close, reopen with backoff; ENOBUFS → that frame is dropped and counted (``FAULT`` once
+several sends in a row were dropped). Each fault episode is logged once when it starts and once
+when it ends.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+from canmass import __version__
+from canmass.config import Config
+from canmass.core.types import Estimate, FrameLike, Status
+from canmass.shell import state as state_io
+from canmass.shell.bus import Fault, ManagedBus, classify, describe
+from canmass.shell.notify import Notifier
+from canmass.shell.output import OutputCodec
+
+log = logging.getLogger(__name__)
+
+#: Consecutive dropped sends (ENOBUFS) after which the bus counts as faulty.
+TX_FULL_FAULT_AFTER = 3
+
+
+class PipelineLike(Protocol):
+    """The part of ``canmass.core.pipeline.Pipeline`` the daemon drives."""
+
+    counters: dict[str, int]
+
+    def can_filters(self) -> list[dict]: ...
+    def feed(self, msgs: Any) -> list[Estimate]: ...
+    def poll(self, now: float) -> Estimate: ...
+    def state_dict(self) -> dict: ...
+    def load_state(self, d: dict) -> None: ...
+
+
+@dataclass
+class DaemonOptions:
+    state_path: Path | None = None
+    jsonl_path: Path | None = None
+    state_interval_s: float = 60.0
+    recv_timeout_s: float = 0.1  #: longest single block in ``bus.recv`` (signal latency)
+    batch_max: int = 256  #: frames drained per ``feed`` call
+    send_timeout_s: float = 0.005
+    recv_error_pause_s: float = 0.05  #: pause after a failed recv (no busy loop on a dead bus)
+
+
+class Daemon:
+    """The ``canmass run`` loop; see the module docstring. ``run()`` returns the exit code."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        pipeline: PipelineLike,
+        codec: OutputCodec,
+        bus: ManagedBus,
+        options: DaemonOptions | None = None,
+        notifier: Notifier | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.cfg = cfg
+        self.pipeline = pipeline
+        self.codec = codec
+        self.bus = bus
+        self.opts = options or DaemonOptions()
+        self.notifier = notifier or Notifier(env={})
+        self.clock = clock
+        self.wall = wall
+        self.sleep = sleep
+        self.period_s = float(cfg.output.period_s)
+        self.stop_requested = False
+        self.stop_reason = ""
+        self.fault: Fault | None = None
+        self.fault_text = ""
+        self.counter = 0
+        self.tx_full_run = 0
+        self.last_published: Estimate | None = None
+        self.last_core: Estimate | None = None
+        self.restored: Estimate | None = None
+        self.counters: dict[str, int] = {
+            "rx_frames": 0,
+            "published": 0,
+            "tx_frames": 0,
+            "tx_dropped": 0,
+            "tx_errors": 0,
+            "tx_no_bus": 0,
+            "rx_errors": 0,
+            "net_down": 0,
+            "no_device": 0,
+            "reopens": 0,
+            "core_errors": 0,
+            "state_saves": 0,
+            "state_errors": 0,
+            "watchdog": 0,
+        }
+        self._last_rx_ts: float | None = None
+        self._last_rx_mono = 0.0
+        self._recv_pause_until = 0.0
+        self._next_publish = 0.0
+        self._publish_t0 = 0.0
+        self._publish_k = 0
+        self._next_watchdog = math.inf
+        self._next_save = math.inf
+        self._jsonl: IO[str] | None = None
+        self._rate_mark = (0.0, 0)
+        self._rx_rate = 0.0
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to finish (signal-handler safe: it only sets flags)."""
+        self.stop_requested = True
+        self.stop_reason = reason
+
+    def restore_state(self) -> bool:
+        """Load the state file as the pipeline's prior; never fatal. True when it was used."""
+        path = self.opts.state_path
+        if path is None:
+            return False
+        removed = state_io.remove_stale_tmp(path)
+        if removed:
+            log.info("removed %d temporary state file(s) left by a killed process", removed)
+        res = state_io.load_state(path)
+        if res.problem is not None:
+            level = logging.INFO if res.problem == "no state file yet" else logging.WARNING
+            log.log(level, "state %s: %s; starting without a prior", path, res.problem)
+            return False
+        try:
+            self.pipeline.load_state(res.pipeline or {})
+        except (ValueError, KeyError, TypeError) as e:
+            log.warning("state %s: incompatible (%s); starting without a prior", path, e)
+            return False
+        self.restored = res.last_estimate
+        if res.last_estimate is not None:
+            e = res.last_estimate
+            log.info(
+                "state %s restored: %s %.1f ± %.1f kg after %d updates",
+                path,
+                e.status.name,
+                e.mass_kg,
+                e.mass_std_kg,
+                e.updates,
+            )
+        else:
+            log.info("state %s restored", path)
+        return True
+
+    def save_state(self) -> bool:
+        """Write the state file atomically; failures are logged and counted, never raised."""
+        path = self.opts.state_path
+        if path is None:
+            return False
+        try:
+            pstate = self.pipeline.state_dict()
+            last = self.last_core or self.last_published
+            meta = {
+                "canmass": __version__,
+                "config": str(self.cfg.path),
+                "dbc": self.cfg.dbc,
+                "method": self.cfg.estimator.method,
+            }
+            state_io.save_state(path, pstate, last, meta=meta, saved_at=self.wall())
+        except (OSError, ValueError, TypeError) as e:
+            self.counters["state_errors"] += 1
+            log.error("saving state to %s failed: %s", path, e)
+            return False
+        self.counters["state_saves"] += 1
+        return True
+
+    def start(self) -> None:
+        """Open the bus (raises if it cannot), restore state, announce READY."""
+        self.restore_state()
+        self.bus.open()
+        log.info(
+            "bus open: %s, kernel filters for %d ids",
+            self.bus.channel_info,
+            len(self.bus.can_filters),
+        )
+        if self.opts.jsonl_path is not None:
+            self._jsonl = open(self.opts.jsonl_path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
+        now = self.clock()
+        self._next_publish = self._publish_t0 = now
+        self._publish_k = 0
+        self._rate_mark = (now, 0)
+        wd = self.notifier.watchdog_interval_s
+        self._next_watchdog = now if wd is not None else math.inf
+        if self.opts.state_path is not None and self.opts.state_interval_s > 0:
+            self._next_save = now + self.opts.state_interval_s
+        self.notifier.ready(f"bus open ({self.bus.channel_info}); waiting for frames")
+
+    def finish(self) -> None:
+        """Save state, tell systemd we are stopping, close the bus and the jsonl file."""
+        self.notifier.stopping(f"stopping: {self.stop_reason or 'done'}")
+        self.save_state()
+        try:
+            self.bus.shutdown()
+        except Exception as e:
+            log.debug("bus shutdown: %s", describe(e))
+        if self._jsonl is not None:
+            self._jsonl.close()
+            self._jsonl = None
+        self.notifier.close()
+        log.info(
+            "stopped (%s); counters %s; core %s",
+            self.stop_reason or "done",
+            self.counters,
+            dict(getattr(self.pipeline, "counters", {})),
+        )
+
+    def run(self) -> int:
+        """Start, loop until ``stop()``, finish. Returns 0, or 1 when the bus cannot be opened."""
+        try:
+            self.start()
+        except Exception as e:
+            log.error("cannot open the bus: %s", describe(e))
+            if self._jsonl is not None:
+                self._jsonl.close()
+            return 1
+        try:
+            while not self.stop_requested:
+                self.step()
+        finally:
+            self.finish()
+        return 0
+
+    # ---------------------------------------------------------------- the loop
+
+    def data_now(self, mono: float) -> float:
+        """``mono`` (monotonic clock) in the frames' time base: last frame + time since then."""
+        if self._last_rx_ts is None:
+            return self.wall()
+        return self._last_rx_ts + (mono - self._last_rx_mono)
+
+    def step(self) -> None:
+        """One loop iteration: receive (or reopen), publish, watchdog, periodic save."""
+        now = self.clock()
+        deadline = min(self._next_publish, self._next_watchdog, self._next_save)
+        if self.bus.bus is None:
+            if self.bus.try_reopen(now):
+                self.counters["reopens"] += 1
+                log.warning("bus reopened: %s", self.bus.channel_info)
+                self._clear_fault("bus reopened")
+            else:
+                wait = min(deadline, self.bus.next_attempt) - now
+                if wait > 0:
+                    self.sleep(min(wait, self.opts.recv_timeout_s))
+        elif now < self._recv_pause_until:
+            self.sleep(max(0.0, min(self._recv_pause_until, deadline) - now))
+        else:
+            self._receive(max(0.0, min(deadline - now, self.opts.recv_timeout_s)))
+        now = self.clock()
+        if now >= self._next_publish:
+            self.publish(now)
+            self._publish_k += 1
+            self._next_publish = self._publish_t0 + self._publish_k * self.period_s
+            if self._next_publish <= now:  # fell behind (suspend, long stall): no burst
+                self._publish_t0, self._publish_k = now, 1
+                self._next_publish = now + self.period_s
+        if now >= self._next_watchdog:
+            self.counters["watchdog"] += 1
+            self.notifier.watchdog()
+            self._next_watchdog = now + (self.notifier.watchdog_interval_s or math.inf)
+        if now >= self._next_save:
+            self.save_state()
+            self._next_save = now + self.opts.state_interval_s
+
+    def _receive(self, timeout: float) -> None:
+        bus = self.bus.bus
+        assert bus is not None
+        batch: list[FrameLike] = []
+        error: BaseException | None = None
+        try:
+            msg = bus.recv(timeout)
+            if msg is not None:
+                batch.append(msg)
+                while len(batch) < self.opts.batch_max:
+                    msg = bus.recv(0.0)
+                    if msg is None:
+                        break
+                    batch.append(msg)
+        except Exception as e:  # python-can raises CanOperationError(errno) or OSError
+            error = e
+        if batch:
+            mono = self.clock()
+            self.counters["rx_frames"] += len(batch)
+            self._last_rx_ts = float(batch[-1].timestamp)
+            self._last_rx_mono = mono
+            if self.fault is Fault.NET_DOWN:
+                self._clear_fault("frames received again")
+            try:
+                out = self.pipeline.feed(batch)
+            except Exception:
+                self.counters["core_errors"] += 1
+                if self.counters["core_errors"] in (1, 10, 100) or (
+                    self.counters["core_errors"] % 1000 == 0
+                ):
+                    log.exception("core failed on a batch of %d frames", len(batch))
+                out = []
+            if out:
+                self.last_core = out[-1]
+        if error is not None:
+            self.counters["rx_errors"] += 1
+            self._bus_error(error, "recv")
+
+    def _bus_error(self, exc: BaseException, where: str) -> None:
+        kind = classify(exc)
+        now = self.clock()
+        if kind is Fault.NO_DEVICE:
+            self.counters["no_device"] += 1
+            self._set_fault(kind, f"{where}: {describe(exc)}; reopening with backoff")
+            self.bus.close(now)
+        elif kind is Fault.NET_DOWN:
+            self.counters["net_down"] += 1
+            self._set_fault(kind, f"{where}: {describe(exc)}")
+            self._recv_pause_until = now + self.opts.recv_error_pause_s
+        else:
+            self._set_fault(Fault.OTHER, f"{where}: {describe(exc)}")
+            self._recv_pause_until = now + self.opts.recv_error_pause_s
+
+    def _set_fault(self, kind: Fault, text: str) -> None:
+        if self.fault is not kind:
+            log.warning("bus fault (%s): %s", kind.value, text)
+        self.fault = kind
+        self.fault_text = text
+
+    def _clear_fault(self, why: str) -> None:
+        if self.fault is not None:
+            log.warning("bus fault (%s) cleared: %s", self.fault.value, why)
+        self.fault = None
+        self.fault_text = ""
+        self.tx_full_run = 0
+
+    # ---------------------------------------------------------------- publishing
+
+    def current_estimate(self, mono: float) -> Estimate:
+        """The core's estimate at ``mono``, with ``FAULT`` while the bus is faulty."""
+        t = self.data_now(mono)
+        try:
+            est = self.pipeline.poll(t)
+        except Exception:
+            self.counters["core_errors"] += 1
+            log.exception("core poll failed")
+            held = self.last_published
+            est = Estimate(
+                t,
+                held.mass_kg if held else math.nan,
+                held.mass_std_kg if held else math.nan,
+                Status.FAULT,
+                held.updates if held else 0,
+            )
+        if self.fault is not None and est.status is not Status.FAULT:
+            est = dataclasses.replace(est, status=Status.FAULT)
+        return est
+
+    def publish(self, mono: float) -> Estimate:
+        """Encode and send the current estimate; write the jsonl line. Returns what was sent."""
+        est = self.current_estimate(mono)
+        frame, status = self.codec.encode(est, self.counter)
+        vals, _ = self.codec.values(est, self.counter)
+        counter = self.counter % self.codec.counter_span()
+        self.counter = (self.counter + 1) % self.codec.counter_span()
+        sent = self._send(frame)
+        published = Estimate(
+            est.t,
+            float(vals["Mass"]),
+            float(vals.get("MassStd", est.mass_std_kg)),
+            status,
+            est.updates,
+        )
+        self.last_published = published
+        self.counters["published"] += 1
+        if self._jsonl is not None:
+            rec = published.to_json_dict()
+            rec.update(
+                wall=self.wall(),
+                counter=counter,
+                sent=sent,
+                fault=self.fault.value if self.fault else None,
+                rx_frames=self.counters["rx_frames"],
+            )
+            self._jsonl.write(json.dumps(rec, allow_nan=False) + "\n")
+        self._update_status_line(published, mono)
+        return published
+
+    def _send(self, frame: Any) -> bool:
+        bus = self.bus.bus
+        if bus is None:
+            self.counters["tx_no_bus"] += 1
+            return False
+        try:
+            bus.send(frame, timeout=self.opts.send_timeout_s)
+        except Exception as e:
+            kind = classify(e)
+            if kind is Fault.TX_FULL:
+                self.counters["tx_dropped"] += 1
+                self.tx_full_run += 1
+                if self.tx_full_run == 1:
+                    log.warning("MassEstimate dropped: %s", describe(e))
+                if self.tx_full_run >= TX_FULL_FAULT_AFTER:
+                    self._set_fault(kind, f"{self.tx_full_run} sends dropped in a row (no ACK?)")
+            else:
+                self.counters["tx_errors"] += 1
+                self._bus_error(e, "send")
+            return False
+        self.counters["tx_frames"] += 1
+        self.tx_full_run = 0
+        if self.fault in (Fault.NET_DOWN, Fault.TX_FULL, Fault.OTHER):
+            self._clear_fault("send succeeded")
+        return True
+
+    def _update_status_line(self, est: Estimate, mono: float) -> None:
+        t0, n0 = self._rate_mark
+        if mono - t0 >= 5.0:
+            self._rx_rate = (self.counters["rx_frames"] - n0) / (mono - t0)
+            self._rate_mark = (mono, self.counters["rx_frames"])
+        line = f"{est.status.name} {est.mass_kg:.0f}±{est.mass_std_kg:.0f} kg"
+        line += f", rx {self._rx_rate:.0f}/s"
+        if self.fault is not None:
+            line += f", fault: {self.fault.value}"
+        self.notifier.status(line)

@@ -1,0 +1,192 @@
+"""Test doubles for the daemon tests: a fake clock, a fault-injecting bus, a tiny pipeline.
+
+The fault-injecting bus wraps a real python-can ``virtual`` bus and raises exactly what
+python-can's socketcan backend raises on an OS error: ``can.CanOperationError(text, errno)`` with
+the ``OSError`` as ``__cause__`` (see ``can/interfaces/socketcan/socketcan.py``), or a bare
+``CanOperationError("Transmit buffer full")`` when the TX queue stays full.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+from collections import deque
+from dataclasses import replace
+from typing import Any
+
+import can
+
+from canmass.config import Config, OutputSettings, load_config
+from canmass.core.types import Estimate, Status
+
+
+class FakeClock:
+    """A monotonic clock the tests advance; ``sleep`` advances it instead of sleeping."""
+
+    def __init__(self, t: float = 1000.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += max(0.0, s)
+
+
+def os_error(code: int, where: str = "receive") -> can.CanOperationError:
+    """The exception python-can's socketcan raises for ``OSError(code)``."""
+    cause = OSError(code, os.strerror(code))
+    exc = can.CanOperationError(f"Failed to {where}: {os.strerror(code)}", code)
+    exc.__cause__ = cause
+    return exc
+
+
+class FaultyBus(can.BusABC):
+    """A virtual bus whose ``recv``/``send`` raise injected errors; time comes from a FakeClock.
+
+    ``recv(timeout)`` never blocks: when nothing is queued it advances the fake clock by
+    ``timeout`` (as if it had waited) and returns ``None``.
+    """
+
+    def __init__(self, channel: str, clock: FakeClock | None, can_filters: Any = None) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.clock = clock
+        self.recv_errors: deque[BaseException] = deque()
+        self.send_errors: deque[BaseException] = deque()
+        self.sticky_send_error: BaseException | None = None
+        self.sent: list[can.Message] = []
+        self.filters_seen = can_filters
+        self.channel_info = f"faulty virtual {channel}"
+        self.closed = False
+        super().__init__(channel=channel, can_filters=can_filters)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.recv_errors:
+            raise self.recv_errors.popleft()
+        if self.clock is None:
+            return super().recv(timeout)
+        while True:
+            msg = self.inner.recv(0.0)
+            if msg is None:
+                if timeout:
+                    self.clock.sleep(timeout)
+                return None
+            if self._matches_filters(msg):
+                return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.inner.recv(timeout), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.send_errors:
+            raise self.send_errors.popleft()
+        if self.sticky_send_error is not None:
+            raise self.sticky_send_error
+        self.sent.append(msg)
+        self.inner.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.closed = True
+        self.inner.shutdown()
+        super().shutdown()
+
+
+class FaultyFactory:
+    """``ManagedBus`` factory: a new ``FaultyBus`` per open, ENODEV while ``present`` is False."""
+
+    def __init__(self, channel: str, clock: FakeClock | None) -> None:
+        self.channel = channel
+        self.clock = clock
+        self.present = True
+        self.opened: list[FaultyBus] = []
+        self.attempts = 0
+
+    def __call__(self, can_filters: list[dict[str, Any]]) -> FaultyBus:
+        self.attempts += 1
+        if not self.present:
+            raise OSError(errno.ENODEV, os.strerror(errno.ENODEV))
+        bus = FaultyBus(self.channel, self.clock, can_filters)
+        self.opened.append(bus)
+        return bus
+
+    @property
+    def current(self) -> FaultyBus:
+        return self.opened[-1]
+
+
+class FakePipeline:
+    """Implements the ``Pipeline`` interface the daemon drives, with trivial behaviour.
+
+    Decodes nothing: a frame on one of ``ids`` counts as ``decoded``; each decoded frame moves the
+    mass 1 kg toward ``target`` and the status to VALID after ``valid_after`` frames. ``poll``
+    says STALE when the last frame is older than ``timeout``. The state is the mass and count.
+    """
+
+    def __init__(
+        self,
+        ids: frozenset[int] = frozenset({0xC0}),
+        *,
+        mass: float = 2100.0,
+        target: float = 2000.0,
+        valid_after: int = 50,
+        timeout: float = 0.5,
+    ) -> None:
+        self.ids = ids
+        self.mass = mass
+        self.target = target
+        self.valid_after = valid_after
+        self.timeout = timeout
+        self.n = 0
+        self.last_ts: float | None = None
+        self.counters: dict[str, int] = {"decoded": 0, "unknown_id": 0, "error": 0, "remote": 0}
+        self.fed: list[float] = []
+        self.polls: list[float] = []
+
+    def can_filters(self) -> list[dict]:
+        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(self.ids)]
+
+    def feed(self, msgs: Any) -> list[Estimate]:
+        for m in msgs:
+            if m.is_error_frame:
+                self.counters["error"] += 1
+                continue
+            if m.is_remote_frame:
+                self.counters["remote"] += 1
+                continue
+            if m.arbitration_id not in self.ids:
+                self.counters["unknown_id"] += 1
+                continue
+            self.counters["decoded"] += 1
+            self.fed.append(m.timestamp)
+            self.last_ts = m.timestamp
+            self.n += 1
+            self.mass += max(-1.0, min(1.0, self.target - self.mass))
+        return []
+
+    def poll(self, now: float) -> Estimate:
+        self.polls.append(now)
+        if self.n == 0:
+            return Estimate(now, self.mass, 500.0, Status.NO_DATA, 0)
+        status = Status.VALID if self.n >= self.valid_after else Status.CONVERGING
+        if self.last_ts is None or now - self.last_ts > self.timeout:
+            status = Status.STALE
+        return Estimate(now, self.mass, 10.0, status, self.n // 10)
+
+    def state_dict(self) -> dict:
+        return {"fake": 1, "mass": self.mass, "n": self.n}
+
+    def load_state(self, d: dict) -> None:
+        if d.get("fake") != 1:
+            raise ValueError("not a fake pipeline state")
+        self.mass = float(d["mass"])
+        self.n = int(d["n"])
+
+
+def config(period_s: float = 1.0) -> Config:
+    """The bundled default config with another output period."""
+    cfg = load_config(None)
+    return replace(cfg, output=OutputSettings(message=cfg.output.message, period_s=period_s))
+
+
+def frame(arb: int, ts: float, data: bytes = bytes(8), **kw: Any) -> can.Message:
+    return can.Message(arbitration_id=arb, timestamp=ts, data=data, is_extended_id=False, **kw)

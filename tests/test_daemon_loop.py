@@ -1,0 +1,260 @@
+"""The daemon loop on python-can's ``virtual`` bus: cadence, counters, time base, jsonl, state.
+
+Time is a fake monotonic clock that the bus wrapper advances when ``recv`` would have waited, so
+the cadence checks count publishes per simulated second, without any real-time threshold.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import can
+import pytest
+
+from canmass.core.types import Status
+from canmass.dbc import load_dbc
+from canmass.shell.bus import Backoff, ManagedBus
+from canmass.shell.daemon import Daemon, DaemonOptions
+from canmass.shell.notify import Notifier
+from canmass.shell.output import OutputCodec
+from daemon_fakes import FakeClock, FakePipeline, FaultyFactory, config, frame
+
+_chan = itertools.count()
+EPOCH = 1.7e9
+
+
+class Rig:
+    """A daemon on a fake-clocked virtual bus, a sender, and a listener for MassEstimate."""
+
+    def __init__(
+        self,
+        tmp_path: Path,
+        *,
+        period_s: float = 1.0,
+        pipeline: FakePipeline | None = None,
+        state: bool = True,
+        jsonl: bool = True,
+        state_interval_s: float = 0.0,
+        notifier: Notifier | None = None,
+        data_offset: float = EPOCH,
+    ) -> None:
+        self.cfg = config(period_s)
+        self.clock = FakeClock()
+        self.channel = f"daemon-test-{next(_chan)}"
+        self.factory = FaultyFactory(self.channel, self.clock)
+        self.pipeline = pipeline or FakePipeline()
+        db = load_dbc(self.cfg.dbc).db
+        self.codec = OutputCodec.from_db(
+            db, "MassEstimate", mass_min_kg=1500, mass_max_kg=3200, mass_prior_kg=2100
+        )
+        self.state_path = tmp_path / "state.json" if state else None
+        self.jsonl_path = tmp_path / "out.jsonl" if jsonl else None
+        self.bus = ManagedBus(self.factory, self.pipeline.can_filters(), backoff=Backoff(0.1, 1.0))
+        self.daemon = Daemon(
+            self.cfg,
+            self.pipeline,
+            self.codec,
+            self.bus,
+            DaemonOptions(
+                state_path=self.state_path,
+                jsonl_path=self.jsonl_path,
+                state_interval_s=state_interval_s,
+            ),
+            notifier,
+            clock=self.clock,
+            wall=lambda: self.clock.t + EPOCH,
+            sleep=self.clock.sleep,
+        )
+        self.data_offset = data_offset  # frames' time base = fake monotonic + this
+        self.sender = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
+        self.listener = can.Bus(interface="virtual", channel=self.channel)
+        self.next_frame: float | None = None
+        self.frame_ids: tuple[int, ...] = (0xC0,)
+
+    def start(self) -> None:
+        self.daemon.start()
+
+    def send_frames_until(self, t: float, period: float = 0.01) -> int:
+        """Send frames (every ``period`` of fake time, each configured id) up to time ``t``."""
+        if self.next_frame is None:
+            self.next_frame = self.clock.t
+        n = 0
+        while self.next_frame <= t:
+            for arb in self.frame_ids:
+                self.sender.send(frame(arb, self.next_frame + self.data_offset))
+                n += 1
+            self.next_frame += period
+        return n
+
+    def run(self, seconds: float, *, frames: bool = False) -> int:
+        """Step the daemon for ``seconds`` of fake time; optionally feed 100 Hz frames."""
+        end = self.clock.t + seconds
+        sent = 0
+        while self.clock.t < end:
+            if frames:
+                sent += self.send_frames_until(self.clock.t)
+            else:
+                self.next_frame = None
+            self.daemon.step()
+        return sent
+
+    def published(self) -> list[dict]:
+        out = []
+        while (m := self.listener.recv(0.0)) is not None:
+            if m.arbitration_id == self.codec.arbitration_id:
+                out.append(self.codec.decode(m))
+        return out
+
+    def jsonl(self) -> list[dict]:
+        assert self.jsonl_path is not None
+        return [json.loads(line) for line in self.jsonl_path.read_text().splitlines()]
+
+    def close(self) -> None:
+        self.daemon.finish()
+        self.sender.shutdown()
+        self.listener.shutdown()
+
+
+@pytest.fixture
+def rig(tmp_path: Path):
+    rigs: list[Rig] = []
+
+    def make(**kw) -> Rig:
+        r = Rig(tmp_path, **kw)
+        rigs.append(r)
+        return r
+
+    yield make
+    for r in rigs:
+        if r.daemon._jsonl is not None or r.bus.bus is not None:
+            r.close()
+
+
+def test_publishes_every_period_while_no_data(rig) -> None:
+    r = rig(period_s=1.0)
+    r.start()
+    t0 = r.clock.t
+    r.run(10.05)
+    frames = r.published()
+    assert len(frames) == 1 + int((r.clock.t - t0) / 1.0 + 1e-9) == 11  # t = 0, 1, ..., 10
+    assert {f["status"] for f in frames} == {"NO_DATA"}
+    assert [f["counter"] for f in frames] == list(range(11))
+    assert all(f["mass_kg"] == 2100.0 for f in frames)
+
+
+def test_counter_wraps_modulo_16_and_cadence_holds_at_short_periods(rig) -> None:
+    r = rig(period_s=0.1)
+    r.start()
+    t0 = r.clock.t
+    r.run(3.95)
+    frames = r.published()
+    assert len(frames) == 1 + int((r.clock.t - t0) / 0.1 + 1e-6) == 41  # t = 0, 0.1, ..., 4.0
+    assert [f["counter"] for f in frames] == [i % 16 for i in range(41)]
+    assert r.daemon.counters["published"] == 41
+    assert r.daemon.counters["tx_frames"] == 41
+
+
+def test_frames_reach_the_core_with_their_own_timestamps(rig) -> None:
+    # a log-like time base (t = 5 s), not the wall clock: the core sees exactly those stamps
+    r = rig(data_offset=5.0 - 1000.0)
+    r.start()
+    sent = r.run(3.0, frames=True)
+    assert sent > 250
+    p = r.pipeline
+    assert p.counters["decoded"] == r.daemon.counters["rx_frames"]
+    assert r.daemon.counters["rx_frames"] >= sent - 1  # the last one may still be queued
+    assert p.fed == sorted(p.fed)
+    assert p.fed[0] == pytest.approx(5.0)
+    # polls are in the frames' time base, never far from the newest frame
+    assert len(p.polls) == 4 and all(5.0 <= t <= 8.1 for t in p.polls)
+    statuses = [f["status"] for f in r.published()]
+    assert statuses[0] == "CONVERGING" and statuses[-1] == "VALID"
+
+
+def test_kernel_filters_come_from_the_pipeline_and_drop_other_ids(rig) -> None:
+    pipe = FakePipeline(ids=frozenset({0xC0, 0x130}))
+    r = rig(pipeline=pipe)
+    r.frame_ids = (0xC0, 0x130, 0x555, 0x7FF)
+    r.start()
+    assert r.factory.current.filters_seen == pipe.can_filters()
+    sent = r.run(1.0, frames=True)
+    assert pipe.counters["unknown_id"] == 0
+    assert pipe.counters["decoded"] == pytest.approx(sent / 2, abs=2)
+
+
+def test_stale_when_frames_stop_and_the_mass_is_held(rig) -> None:
+    r = rig()
+    r.start()
+    r.run(3.0, frames=True)
+    before = r.published()
+    assert before[-1]["status"] == "VALID"
+    held = before[-1]["mass_kg"]
+    r.run(3.0)
+    after = r.published()
+    assert [f["status"] for f in after][-2:] == ["STALE", "STALE"]
+    assert all(f["mass_kg"] == held for f in after)
+
+
+def test_jsonl_has_one_line_per_publish_flushed(rig) -> None:
+    r = rig()
+    r.start()
+    r.run(2.5, frames=True)
+    lines = r.jsonl()  # read while the daemon is still running: lines are flushed
+    assert len(lines) == r.daemon.counters["published"] == 3
+    assert [line["counter"] for line in lines] == [0, 1, 2]
+    assert all(line["sent"] for line in lines)
+    for line in lines:
+        assert set(line) >= {"t", "mass_kg", "mass_std_kg", "status", "updates", "wall"}
+        assert line["status"] in Status.__members__
+
+
+def test_state_saved_on_finish_and_restored_as_prior(rig) -> None:
+    r = rig()
+    r.start()
+    r.run(3.0, frames=True)
+    assert r.published()[-1]["status"] == "VALID"
+    mass = r.pipeline.mass
+    r.close()
+    assert r.daemon.counters["state_saves"] == 1
+    doc = json.loads(r.state_path.read_text())
+    assert doc["pipeline"]["mass"] == mass
+
+    r2 = rig()
+    assert r2.daemon.restore_state() is True
+    assert r2.pipeline.mass == mass and r2.pipeline.n == r.pipeline.n
+    assert r2.daemon.restored is not None
+
+
+def test_periodic_state_save(rig) -> None:
+    r = rig(state_interval_s=5.0)
+    r.start()
+    r.run(12.0, frames=True)
+    assert r.daemon.counters["state_saves"] == 2
+    assert r.state_path.exists()
+
+
+def test_stop_ends_run_and_saves(rig) -> None:
+    r = rig()
+    calls = 0
+    real_step = r.daemon.step
+
+    def step() -> None:
+        nonlocal calls
+        calls += 1
+        real_step()
+        if calls == 25:
+            r.daemon.stop("SIGTERM")
+
+    r.daemon.step = step  # type: ignore[method-assign]
+    assert r.daemon.run() == 0
+    assert calls == 25
+    assert r.state_path.exists() and r.bus.bus is None
+    assert r.daemon.counters["state_saves"] == 1
+
+
+def test_run_returns_1_when_the_bus_cannot_be_opened(rig) -> None:
+    r = rig()
+    r.factory.present = False
+    assert r.daemon.run() == 1
