@@ -1,0 +1,90 @@
+# Toyota RAV4 2017-18, gasoline (XA40, 2.5 L 2AR-FE, 6-speed automatic), powertrain bus,
+# on opendbc's toyota_new_mc_pt_generated.dbc (MIT, copied to dbc/ with its licence).
+# Checked against one real minute: tests/data/real/rav4_seg40_bus0.candump.log (comma2k19, MIT).
+#
+# What this car offers and lacks:
+# - no clutch torque, no engaged-gear signal (GEAR_PACKET.GEAR is the P/R/N/D/S lever), so the
+#   force comes from engine power: F = eta * T_eng * omega_eng / v  (force model engine_power);
+# - no ambient temperature/pressure on this bus: the environment below is used (eq. 15);
+# - KINEMATICS.ACCEL_X reads positive when decelerating, hence scale -1; it includes gravity
+#   (it is an accelerometer), which is what the mass column needs (eq. 14);
+# - rates differ: KINEMATICS and WHEEL_SPEEDS 83 Hz, SPEED 41.5 Hz, ENGINE_RPM 42.5 Hz,
+#   GAS_PEDAL and PCM_CRUISE 31.5 Hz, GEAR_PACKET 1 Hz (its timeout below is 2.5 s).
+name: Toyota RAV4 2018 (gasoline)
+dbc: ../../dbc/toyota_new_mc_pt_generated.dbc
+
+vehicle:
+  name: Toyota RAV4 2018 gasoline
+  # Toyota's 2018 RAV4 specifications: overall width 72.6 in (1.845 m), height 65.4 in (1.660 m,
+  # without roof rails). Frontal area ~0.84 * width * height, the usual passenger-car
+  # approximation: an estimate, not a published figure (it only scales the c_x estimate).
+  frontal_area_m2: 2.57
+  # Tyre 225/65R17 (2018 RAV4 LE/XLE): unloaded radius 17*25.4/2 + 0.65*225 = 362 mm; the
+  # dynamic rolling radius of a radial tyre is ~3 % smaller -> 0.351 m. The engine-power model
+  # needs it only for the rotating mass m_rot = J / r^2 (eq. 12).
+  wheel_radius_m: 0.351
+  # 6-speed planetary automatic transaxle incl. final drive, converter locked: 0.85-0.90 is the
+  # range commonly quoted for stepped automatics (e.g. Kluger & Long, SAE 1999-01-1259); 0.87 is
+  # its middle, not fitted to this car. It also absorbs accessory loads (alternator, A/C), which
+  # ETQREAL (the ECU's actual engine torque) does not subtract.
+  drivetrain_efficiency: 0.87
+  # Four 17" alloy wheels with 225/65R17 tyres, ~1.0 kg m^2 each (approximate); the engine's and
+  # gearbox's inertia reflected to the wheels adds little in the top gears used on a freeway.
+  rotating_inertia_kgm2: 4.0
+  driven_axle: front             # FWD, and the AWD version drives the front axle when cruising
+  track_width_m: 1.57            # front tread ~61.8 in (approximate)
+  # opendbc's TOYOTA_RAV4 mass 3650 lb = 1656 kg curb; GVWR ~2130 kg; wide bounds on purpose.
+  mass_min_kg: 1300
+  mass_max_kg: 2600
+
+force:
+  model: engine_power
+
+environment:                     # comma2k19 drive: I-280, California, August, 08:34 local
+  air_temperature_k: 291.15
+  air_pressure_pa: 101000
+
+signals:
+  engine_torque: {message: GAS_PEDAL, signal: ETQREAL}          # Nm, actual engine torque
+  engine_speed: {message: ENGINE_RPM, signal: RPM}              # rpm
+  vehicle_speed: {message: SPEED, signal: SPEED}                # km/h
+  acceleration: {message: KINEMATICS, signal: ACCEL_X, scale: -1}  # m/s^2, + = braking there
+  wheel_speed_fl: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_FL}  # km/h
+  wheel_speed_fr: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_FR}
+  wheel_speed_rl: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_RL}
+  wheel_speed_rr: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_RR}
+  # The lever GEAR_PACKET.GEAR is D=0, S=1, N=8, R=16, P=32: read as a gear it would make "D"
+  # look like neutral (0). Its sibling DRIVE_ENGAGED is 1 in drive and 0 otherwise, so it is
+  # used as the gear role: "not in drive" reads as gear 0 (neutral) and is excluded by the gate.
+  # No engaged gear exists on this bus; the engine-power model does not need one.
+  gear: {message: GEAR_PACKET, signal: DRIVE_ENGAGED}
+  brake:
+    - {message: BRAKE_MODULE, signal: BRAKE_PRESSED}    # the driver's pedal switch
+    - {message: PCM_CRUISE, signal: ACC_BRAKING}        # the adaptive cruise brakes without it
+
+timeouts_s:
+  default: 0.5
+  gear: 2.5                      # GEAR_PACKET is sent at 1 Hz
+
+noise_std:                       # raw 1-sigma, SI units
+  engine_torque: 5.0             # N m (ETQREAL resolution 0.03 N m; the noise is the estimate's)
+  engine_speed: 1.0              # rad/s
+  vehicle_speed: 0.05            # m/s
+  acceleration: 0.05             # m/s^2 (ACCEL_X resolution 0.036 m/s^2 plus body vibration)
+  wheel_speed: 0.05              # m/s
+
+gate:
+  v_min_mps: 5.0                 # F = P / v: keep away from low speed
+  a_min_mps2: 0.05
+  slip_max: 0.05
+  lat_accel_max_mps2: 0.6
+  dilate_s: 2.0
+  startup_s: 2.0
+  shift_dilate_s: 1.0
+
+estimator:
+  method: tls
+  batch_s: 5.0
+  outlier_band_sigma: 2.5
+  outlier_passes: 5
+  valid_rel_std: 0.01
