@@ -6,130 +6,18 @@ the cadence checks count publishes per simulated second, without any real-time t
 
 from __future__ import annotations
 
-import itertools
 import json
 from pathlib import Path
 
-import can
 import pytest
 
 from canmass.core.types import Status
-from canmass.dbc import load_dbc
-from canmass.shell.bus import Backoff, ManagedBus
-from canmass.shell.daemon import Daemon, DaemonOptions
-from canmass.shell.notify import Notifier
-from canmass.shell.output import OutputCodec
-from daemon_fakes import FakeClock, FakePipeline, FaultyFactory, config, frame
-
-_chan = itertools.count()
-EPOCH = 1.7e9
-
-
-class Rig:
-    """A daemon on a fake-clocked virtual bus, a sender, and a listener for MassEstimate."""
-
-    def __init__(
-        self,
-        tmp_path: Path,
-        *,
-        period_s: float = 1.0,
-        pipeline: FakePipeline | None = None,
-        state: bool = True,
-        jsonl: bool = True,
-        state_interval_s: float = 0.0,
-        notifier: Notifier | None = None,
-        data_offset: float = EPOCH,
-    ) -> None:
-        self.cfg = config(period_s)
-        self.clock = FakeClock()
-        self.channel = f"daemon-test-{next(_chan)}"
-        self.factory = FaultyFactory(self.channel, self.clock)
-        self.pipeline = pipeline or FakePipeline()
-        db = load_dbc(self.cfg.dbc).db
-        self.codec = OutputCodec.from_db(
-            db, "MassEstimate", mass_min_kg=1500, mass_max_kg=3200, mass_prior_kg=2100
-        )
-        self.state_path = tmp_path / "state.json" if state else None
-        self.jsonl_path = tmp_path / "out.jsonl" if jsonl else None
-        self.bus = ManagedBus(self.factory, self.pipeline.can_filters(), backoff=Backoff(0.1, 1.0))
-        self.daemon = Daemon(
-            self.cfg,
-            self.pipeline,
-            self.codec,
-            self.bus,
-            DaemonOptions(
-                state_path=self.state_path,
-                jsonl_path=self.jsonl_path,
-                state_interval_s=state_interval_s,
-            ),
-            notifier,
-            clock=self.clock,
-            wall=lambda: self.clock.t + EPOCH,
-            sleep=self.clock.sleep,
-        )
-        self.data_offset = data_offset  # frames' time base = fake monotonic + this
-        self.sender = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
-        self.listener = can.Bus(interface="virtual", channel=self.channel)
-        self.next_frame: float | None = None
-        self.frame_ids: tuple[int, ...] = (0xC0,)
-
-    def start(self) -> None:
-        self.daemon.start()
-
-    def send_frames_until(self, t: float, period: float = 0.01) -> int:
-        """Send frames (every ``period`` of fake time, each configured id) up to time ``t``."""
-        if self.next_frame is None:
-            self.next_frame = self.clock.t
-        n = 0
-        while self.next_frame <= t:
-            for arb in self.frame_ids:
-                self.sender.send(frame(arb, self.next_frame + self.data_offset))
-                n += 1
-            self.next_frame += period
-        return n
-
-    def run(self, seconds: float, *, frames: bool = False) -> int:
-        """Step the daemon for ``seconds`` of fake time; optionally feed 100 Hz frames."""
-        end = self.clock.t + seconds
-        sent = 0
-        while self.clock.t < end:
-            if frames:
-                sent += self.send_frames_until(self.clock.t)
-            else:
-                self.next_frame = None
-            self.daemon.step()
-        return sent
-
-    def published(self) -> list[dict]:
-        out = []
-        while (m := self.listener.recv(0.0)) is not None:
-            if m.arbitration_id == self.codec.arbitration_id:
-                out.append(self.codec.decode(m))
-        return out
-
-    def jsonl(self) -> list[dict]:
-        assert self.jsonl_path is not None
-        return [json.loads(line) for line in self.jsonl_path.read_text().splitlines()]
-
-    def close(self) -> None:
-        self.daemon.finish()
-        self.sender.shutdown()
-        self.listener.shutdown()
+from daemon_fakes import FakePipeline, make_rigs
 
 
 @pytest.fixture
 def rig(tmp_path: Path):
-    rigs: list[Rig] = []
-
-    def make(**kw) -> Rig:
-        r = Rig(tmp_path, **kw)
-        rigs.append(r)
-        return r
-
-    yield make
-    for r in rigs:
-        if r.daemon._jsonl is not None or r.bus.bus is not None:
-            r.close()
+    yield from make_rigs(tmp_path)
 
 
 def test_publishes_every_period_while_no_data(rig) -> None:
