@@ -1,0 +1,365 @@
+"""Decode stage: CAN frames of the configured messages → SI role values, in numpy blocks.
+
+``bind(cfg, db)`` resolves every configured role source against the DBC once (message, signal,
+unit, range) into a ``DecodePlan``; it is shared by the pipeline and ``canmass check``. The
+per-frame work is one dict lookup (unknown ids stop there) and two list appends; the bit
+extraction, scaling, unit conversion and range check run vectorised per block of frames
+(``decode_block``). Messages numpy cannot decode directly (multiplexed, longer than 8 bytes) fall
+back to cantools, frame by frame, inside the block.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cantools.database
+import numpy as np
+
+from canmass import units
+from canmass.config import FORCE_MODELS, ROLE_UNITS, Config, Problem
+
+#: Roles whose value is a state (flag, gear number): the unit is not converted.
+UNITLESS_ROLES = frozenset({"brake", "gear"})
+
+
+@dataclass(frozen=True)
+class SignalCodec:
+    """One configured source: how to get its SI value out of a 64-bit frame word.
+
+    ``si = raw * gain + bias`` where ``raw`` is the signal's integer (or float) field; the DBC range
+    ``lo..hi`` is checked on the DBC's physical value ``raw * dbc_scale + dbc_offset``.
+    """
+
+    role: str
+    source: int  #: index among the role's sources (brake lists)
+    signal: str
+    shift: int  #: LSB position in the little- (Intel) or big-endian (Motorola) word
+    length: int
+    big_endian: bool
+    signed: bool
+    is_float: bool
+    dbc_scale: float
+    dbc_offset: float
+    gain: float
+    bias: float
+    lo: float
+    hi: float
+    unit: str  #: the unit the value was converted from
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.role, self.source)
+
+
+@dataclass
+class MessagePlan:
+    """A configured input message and the sources decoded from it."""
+
+    frame_id: int
+    extended: bool
+    name: str
+    message: cantools.database.Message
+    min_len: int  #: frames shorter than this (bytes) cannot carry the configured signals
+    codecs: list[SignalCodec]
+    fast: bool  #: numpy decoding (else cantools per frame)
+    cycle_time_s: float | None
+
+
+@dataclass
+class DecodePlan:
+    """Every configured source, grouped by message; ``ids`` are the input arbitration ids."""
+
+    messages: dict[int, MessagePlan] = field(default_factory=dict)
+    sources: dict[tuple[str, int], tuple[int, int]] = field(default_factory=dict)
+
+    @property
+    def ids(self) -> frozenset[int]:
+        return frozenset(self.messages)
+
+    def roles(self) -> list[str]:
+        return sorted({r for r, _ in self.sources})
+
+
+def _motorola_lsb(start: int, length: int) -> int:
+    """LSB position in the big-endian 64-bit word of a Motorola signal with DBC start (MSB) bit."""
+    msb = 56 - 8 * (start // 8) + start % 8
+    return msb - length + 1
+
+
+def _last_byte(sig: cantools.database.Signal) -> int:
+    """Index of the highest byte a signal touches."""
+    if sig.byte_order == "little_endian":
+        return (sig.start + sig.length - 1) // 8
+    return (63 - _motorola_lsb(sig.start, sig.length)) // 8
+
+
+def _representable(sig: cantools.database.Signal) -> tuple[float, float]:
+    if sig.is_float:
+        return (-math.inf, math.inf)
+    if sig.is_signed:
+        lo_raw, hi_raw = -(2 ** (sig.length - 1)), 2 ** (sig.length - 1) - 1
+    else:
+        lo_raw, hi_raw = 0, 2**sig.length - 1
+    a = lo_raw * sig.scale + sig.offset
+    b = hi_raw * sig.scale + sig.offset
+    return (min(a, b), max(a, b))
+
+
+def _range(sig: cantools.database.Signal, where: str, problems: list[Problem], file: str):
+    """The DBC range to enforce, or (-inf, inf) when absent or evidently not physical."""
+    lo = -math.inf if sig.minimum is None else float(sig.minimum)
+    hi = math.inf if sig.maximum is None else float(sig.maximum)
+    if sig.minimum is None and sig.maximum is None:
+        return lo, hi
+    rlo, rhi = _representable(sig)
+    tol = abs(sig.scale) * 1.0001
+    if (sig.minimum is not None and lo < rlo - tol) or (sig.maximum is not None and hi > rhi + tol):
+        problems.append(
+            Problem(
+                file,
+                where,
+                f"DBC range [{lo:g}|{hi:g}] of {sig.name} lies outside what the signal can hold "
+                f"[{rlo:g}|{rhi:g}] (raw range?): not enforced",
+                "warning",
+            )
+        )
+        return -math.inf, math.inf
+    return lo, hi
+
+
+def bind(cfg: Config, db: cantools.database.Database) -> tuple[DecodePlan, list[Problem]]:
+    """Resolve the config's role sources against the DBC.
+
+    Returns the plan (sources that resolved) and the problems (errors and warnings, each
+    ``FILE:KEY: reason``): missing message or signal, unknown unit or one of the wrong dimension,
+    a role the force model needs that did not resolve, a missing or incomplete output message.
+    """
+    file = str(cfg.path)
+    problems: list[Problem] = []
+    plan = DecodePlan()
+    by_name = {m.name: m for m in db.messages}
+    for role, sources in cfg.signals.items():
+        for i, src in enumerate(sources):
+            key = f"signals.{role}" + (f"[{i}]" if len(sources) > 1 else "")
+            msg = by_name.get(src.message)
+            if msg is None:
+                problems.append(
+                    Problem(file, f"{key}.message", f"no message {src.message!r} in DBC")
+                )
+                continue
+            try:
+                sig = msg.get_signal_by_name(src.signal)
+            except KeyError:
+                names = ", ".join(s.name for s in msg.signals[:12])
+                problems.append(
+                    Problem(
+                        file,
+                        f"{key}.signal",
+                        f"no signal {src.signal!r} in message {src.message} (has: {names})",
+                    )
+                )
+                continue
+            unit = src.unit if src.unit is not None else (sig.unit or "")
+            if role in UNITLESS_ROLES:
+                conv = units.UnitConversion(1.0, 0.0, "1")
+            else:
+                try:
+                    conv = units.conversion(unit)
+                except KeyError:
+                    problems.append(
+                        Problem(
+                            file,
+                            f"{key}.unit",
+                            f"DBC unit {unit!r} of {src.message}.{src.signal} is unknown; "
+                            "set unit: in the config",
+                        )
+                    )
+                    continue
+                if conv.si_unit != ROLE_UNITS[role]:
+                    problems.append(
+                        Problem(
+                            file,
+                            f"{key}.unit",
+                            f"{src.message}.{src.signal} is in {unit!r} ({conv.si_unit}), "
+                            f"role {role} needs {ROLE_UNITS[role]}",
+                        )
+                    )
+                    continue
+            lo, hi = _range(sig, key, problems, file)
+            if sig.byte_order == "little_endian":
+                shift, big = sig.start, False
+            else:
+                shift, big = _motorola_lsb(sig.start, sig.length), True
+            gain = sig.scale * src.scale * conv.factor
+            bias = (sig.offset * src.scale + src.offset) * conv.factor + conv.shift
+            codec = SignalCodec(
+                role,
+                i,
+                sig.name,
+                shift,
+                sig.length,
+                big,
+                bool(sig.is_signed),
+                bool(sig.is_float),
+                float(sig.scale),
+                float(sig.offset),
+                float(gain),
+                float(bias),
+                lo,
+                hi,
+                unit,
+            )
+            mp = plan.messages.get(msg.frame_id)
+            if mp is None:
+                fast = not msg.is_multiplexed() and msg.length <= 8
+                cyc = msg.cycle_time / 1000.0 if msg.cycle_time else None
+                mp = MessagePlan(
+                    msg.frame_id, bool(msg.is_extended_frame), msg.name, msg, 0, [], fast, cyc
+                )
+                plan.messages[msg.frame_id] = mp
+            if sig.multiplexer_ids:
+                mp.fast = False
+            mp.min_len = max(mp.min_len, _last_byte(sig) + 1)
+            plan.sources[(role, i)] = (msg.frame_id, len(mp.codecs))
+            mp.codecs.append(codec)
+    resolved = {r for r, _ in plan.sources}
+    for role in FORCE_MODELS[cfg.force_model]:
+        if role in cfg.signals and role not in resolved:
+            problems.append(
+                Problem(file, f"signals.{role}", f"is required by force model {cfg.force_model}")
+            )
+    problems.extend(check_output_message(cfg, db))
+    return plan, problems
+
+
+OUTPUT_SIGNALS = ("Mass", "MassStd", "Status", "Counter")
+
+
+def check_output_message(cfg: Config, db: cantools.database.Database) -> list[Problem]:
+    """The output message must exist and carry Mass, MassStd, Status and Counter."""
+    file = str(cfg.path)
+    try:
+        msg = db.get_message_by_name(cfg.output.message)
+    except KeyError:
+        if cfg.output.message == "MassEstimate":
+            return [
+                Problem(
+                    file,
+                    "output.message",
+                    "no message 'MassEstimate' in DBC; publishing on the bus needs it "
+                    "(dbc/canmass.dbc defines it)",
+                    "warning",
+                )
+            ]
+        return [Problem(file, "output.message", f"no message {cfg.output.message!r} in DBC")]
+    have = {s.name for s in msg.signals}
+    missing = [s for s in OUTPUT_SIGNALS if s not in have]
+    if missing:
+        return [
+            Problem(
+                file,
+                "output.message",
+                f"{msg.name} lacks signal(s) {', '.join(missing)} "
+                f"(needs {', '.join(OUTPUT_SIGNALS)})",
+            )
+        ]
+    return []
+
+
+# --------------------------------------------------------------------------------------------
+# block decoding
+
+
+@dataclass
+class DecodedBlock:
+    """Decoded frames of one message: ``values[:, j]`` belongs to ``codecs[j]``; ``ok`` is False
+    where the value was out of the DBC range or could not be decoded."""
+
+    ts: np.ndarray
+    values: np.ndarray
+    ok: np.ndarray
+    short: int = 0
+    out_of_range: int = 0
+    failed: int = 0
+
+
+def _words(datas: list, n: int) -> np.ndarray:
+    """The first 8 bytes of each frame (zero padded) as little-endian uint64."""
+    if all(len(d) == 8 for d in datas):
+        buf = b"".join(datas)
+    else:
+        buf = b"".join(bytes(d[:8]).ljust(8, b"\0") for d in datas)
+    return np.frombuffer(buf, dtype="<u8", count=n)
+
+
+def _extract(codec: SignalCodec, le: np.ndarray, be: np.ndarray | None) -> np.ndarray:
+    """Raw field of ``codec`` from the words (vectorised), as float64."""
+    word = be if codec.big_endian else le
+    assert word is not None
+    if codec.length >= 64:
+        raw = word
+    else:
+        raw = (word >> np.uint64(codec.shift)) & np.uint64((1 << codec.length) - 1)
+    if codec.is_float:
+        if codec.length == 32:
+            return raw.astype(np.uint32).view(np.float32).astype(np.float64)
+        return raw.view(np.float64).copy()
+    if codec.signed:
+        r = raw.astype(np.int64)
+        if codec.length < 64:
+            r = r - ((r >> (codec.length - 1)) << codec.length)
+        return r.astype(np.float64)
+    return raw.astype(np.float64)
+
+
+def decode_block(mp: MessagePlan, ts: list[float], datas: list) -> DecodedBlock:
+    """Decode a block of frames of one message (vectorised where possible)."""
+    n = len(datas)
+    k = len(mp.codecs)
+    tsa = np.asarray(ts, dtype=np.float64)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    keep = lens >= mp.min_len
+    short = int(n - np.count_nonzero(keep))
+    if short:
+        tsa = tsa[keep]
+        datas = [d for d, kk in zip(datas, keep, strict=True) if kk]
+        n = len(datas)
+    if n == 0:
+        return DecodedBlock(tsa, np.zeros((0, k)), np.zeros((0, k), bool), short)
+    if mp.fast:
+        le = _words(datas, n)
+        be = le.byteswap() if any(c.big_endian for c in mp.codecs) else None
+        phys = np.empty((n, k))
+        for j, c in enumerate(mp.codecs):
+            phys[:, j] = _extract(c, le, be)
+        failed = 0
+    else:
+        phys = np.full((n, k), np.nan)
+        failed = 0
+        names = [c.signal for c in mp.codecs]
+        for i, d in enumerate(datas):
+            try:
+                dec = mp.message.decode(
+                    bytes(d), decode_choices=False, scaling=False, allow_truncated=True
+                )
+            except Exception:
+                failed += 1
+                continue
+            for j, nm in enumerate(names):
+                val = dec.get(nm)
+                if isinstance(val, int | float):
+                    phys[i, j] = float(val)
+    gains = np.array([c.gain for c in mp.codecs])
+    biases = np.array([c.bias for c in mp.codecs])
+    dscale = np.array([c.dbc_scale for c in mp.codecs])
+    doff = np.array([c.dbc_offset for c in mp.codecs])
+    lo = np.array([c.lo for c in mp.codecs])
+    hi = np.array([c.hi for c in mp.codecs])
+    dbc_phys = phys * dscale + doff
+    finite = np.isfinite(phys)
+    in_range = (dbc_phys >= lo - 1e-9 * np.abs(lo)) & (dbc_phys <= hi + 1e-9 * np.abs(hi))
+    ok = finite & in_range
+    oor = int(np.count_nonzero(finite & ~in_range))
+    values = phys * gains + biases
+    return DecodedBlock(tsa, values, ok, short, oor, failed)

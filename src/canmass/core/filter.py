@@ -1,0 +1,76 @@
+"""Filter stage: the paper's low-pass (IV-B), one SOS for every channel, streamed in blocks.
+
+A Butterworth of the configured order and cutoff (scipy ``butter(..., output='sos')``) runs over
+all channels of a block in one ``sosfilt`` call with the state carried between blocks, so every
+regressor column and gate signal sees the same delay. The state starts at the steady state of
+the first sample (no start-up transient from zero) and restarts after a gap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from canmass.config import FilterSettings
+
+
+def design(settings: FilterSettings, rate_hz: float) -> np.ndarray:
+    """Low-pass of paper IV-B: Butterworth ``order`` at ``cutoff_hz`` as second-order sections."""
+    return signal.butter(settings.order, settings.cutoff_hz, fs=rate_hz, output="sos")
+
+
+def impulse_response(sos: np.ndarray, n: int = 4096) -> np.ndarray:
+    x = np.zeros(n)
+    x[0] = 1.0
+    return signal.sosfilt(sos, x)
+
+
+def noise_gain(sos: np.ndarray) -> float:
+    """White-noise std gain of the filter: √Σh² (h: impulse response)."""
+    h = impulse_response(sos)
+    return float(np.sqrt(np.sum(h * h)))
+
+
+def derivative_noise_gain(sos: np.ndarray, rate_hz: float) -> float:
+    """Std gain from white noise on v to the filtered difference quotient (v[k]−v[k−1])·rate."""
+    h = impulse_response(sos)
+    d = np.diff(h, prepend=0.0) * rate_hz
+    return float(np.sqrt(np.sum(d * d)))
+
+
+def attenuation_db(sos: np.ndarray, f_hz: float, rate_hz: float) -> float:
+    """Attenuation (positive dB) at ``f_hz``."""
+    _, h = signal.sosfreqz(sos, worN=[f_hz], fs=rate_hz)
+    return float(-20.0 * np.log10(max(abs(h[0]), 1e-300)))
+
+
+def group_delay_s(sos: np.ndarray, rate_hz: float, f_hz: float = 0.0) -> float:
+    """Group delay near DC (the lag the filter adds to slow signals), seconds."""
+    b, a = signal.sos2tf(sos)
+    _, gd = signal.group_delay((b, a), w=[max(f_hz, 1e-3)], fs=rate_hz)
+    return float(gd[0]) / rate_hz
+
+
+@dataclass
+class FilterState:
+    """``sosfilt`` state for ``width`` channels; ``None`` until the first sample."""
+
+    sos: np.ndarray
+    width: int
+    zi: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.zi = None
+
+
+def run(state: FilterState, x: np.ndarray) -> np.ndarray:
+    """Filter a block (n, width) along time, continuing from ``state`` (updated)."""
+    if len(x) == 0:
+        return x.copy()
+    if state.zi is None:
+        base = signal.sosfilt_zi(state.sos)  # (sections, 2) for a unit step
+        state.zi = base[:, :, None] * x[0][None, None, :]
+    y, state.zi = signal.sosfilt(state.sos, x, axis=0, zi=state.zi)
+    return y

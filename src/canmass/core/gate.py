@@ -1,0 +1,159 @@
+"""Gate stage: the driving-state observer of paper IV-C, extended as the design notes ask.
+
+A 10 Hz row is used only when, on the filtered signals, |v| > v_min, |a_CAN| > a_min, the driven
+wheels' slip is below s_max and the lateral acceleration from the left/right wheel-speed
+difference (a_y ≈ v·(v_r − v_l)/track) is below its limit, and when no excluded *event* is near:
+braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
+speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
+is extended by ``dilate_s`` after it (filter settling); a gear change additionally excludes
+``shift_dilate_s`` before and after it. The start of data (or of a new segment after a gap)
+excludes ``startup_s``. The look-ahead needed for the pre-shift window is handled by holding
+candidate rows until ``shift_dilate_s`` of later ticks have been seen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from canmass.config import GateSettings
+from canmass.core import downsample
+from canmass.core.regress import CH, EV_SHIFT, finish_rows
+
+EV_SPEED = 64  #: |v| <= v_min (filtered)
+EV_SLIP = 128
+EV_CORNER = 256
+
+#: Reason names of the event bits (for diagnostics).
+REASONS = {
+    1: "stale",
+    2: "brake",
+    4: "open_clutch",
+    8: "gear_invalid",
+    16: "shift",
+    32: "low_speed_force",
+    64: "speed",
+    128: "slip",
+    256: "cornering",
+}
+
+
+@dataclass
+class GateState:
+    """Exclusion horizon and the rows waiting for their look-ahead."""
+
+    until: int = -(2**62)  #: ticks up to this absolute index are excluded
+    pend_k: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
+    pend_t: np.ndarray = field(default_factory=lambda: np.empty(0))
+    pend_A: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    pend_B: np.ndarray = field(default_factory=lambda: np.empty(0))
+    pend_ok: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
+    rows_seen: int = 0
+    rows_used: int = 0
+    excluded_by: dict[str, int] = field(default_factory=dict)
+
+
+class Gate:
+    """Thresholds and geometry of the observer; ``run`` is pure given a ``GateState``."""
+
+    def __init__(
+        self,
+        settings: GateSettings,
+        rate_hz: float,
+        rows_hz: float,
+        *,
+        driven_axle: str = "all",
+        track_width_m: float = 1.6,
+        wheels: bool = False,
+    ) -> None:
+        self.s = settings
+        self.rate_hz = rate_hz
+        self.every = downsample.step(rate_hz, rows_hz)
+        self.dilate = round(settings.dilate_s * rate_hz)
+        self.shift = round(settings.shift_dilate_s * rate_hz)
+        self.startup = round(settings.startup_s * rate_hz)
+        self.track = track_width_m
+        self.axle = driven_axle
+        self.wheels = wheels
+
+    def restart(self, state: GateState, k_start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A new segment starts at tick ``k_start``: flush pending rows, exclude start-up."""
+        out = self.flush(state)
+        state.until = k_start + self.startup - 1
+        return out
+
+    def events(self, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
+        """Raw event bits plus the filtered-signal events (speed, slip, cornering)."""
+        s = self.s
+        ev = ev.astype(np.uint16)
+        v = f[:, CH["v"]]
+        ev |= np.where(np.abs(v) <= s.v_min_mps, EV_SPEED, 0).astype(np.uint16)
+        if self.wheels:
+            fl, fr, rl, rr = (f[:, CH[w]] for w in ("fl", "fr", "rl", "rr"))
+            driven = {"front": (fl, fr), "rear": (rl, rr), "all": (fl, fr, rl, rr)}[self.axle]
+            vref = np.maximum(np.abs(v), max(s.v_min_mps, 0.1))
+            slip = np.max(np.abs(np.column_stack(driven) - v[:, None]), axis=1) / vref
+            ev |= np.where(slip > s.slip_max, EV_SLIP, 0).astype(np.uint16)
+            # the free-rolling axle sees the yaw rate best; all-wheel drive: both axles
+            if self.axle == "front":
+                left, right = rl, rr
+            elif self.axle == "rear":
+                left, right = fl, fr
+            else:
+                left, right = (fl + rl) / 2, (fr + rr) / 2
+            lat = v * (right - left) / self.track
+            ev |= np.where(np.abs(lat) > s.lat_accel_max_mps2, EV_CORNER, 0).astype(np.uint16)
+        return ev
+
+    def run(
+        self, state: GateState, k: np.ndarray, t: np.ndarray, f: np.ndarray, ev: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gate one block of filtered ticks; return the final used rows (t, A, B)."""
+        if len(k) == 0:
+            return np.empty(0), np.empty((0, 3)), np.empty(0)
+        ev = self.events(f, ev)
+        shift = (ev & EV_SHIFT) != 0
+        horizon = np.where(ev != 0, k + self.dilate, -(2**62))
+        horizon = np.where(shift, k + self.shift + self.dilate, horizon)
+        running = np.maximum.accumulate(np.concatenate(([state.until], horizon)))[1:]
+        excluded = running >= k
+        state.until = int(running[-1])
+        rows = downsample.row_mask(k, self.every)
+        for bit, name in REASONS.items():
+            hit = int(np.count_nonzero(rows & ((ev & bit) != 0)))
+            if hit:
+                state.excluded_by[name] = state.excluded_by.get(name, 0) + hit
+        A, B = finish_rows(f[rows])
+        ok = ~excluded[rows] & (np.abs(f[rows, CH["acc"]]) > self.s.a_min_mps2)
+        pk = np.concatenate((state.pend_k, k[rows]))
+        pt = np.concatenate((state.pend_t, t[rows]))
+        pA = np.concatenate((state.pend_A, A))
+        pB = np.concatenate((state.pend_B, B))
+        pok = np.concatenate((state.pend_ok, ok))
+        if self.shift and shift.any():
+            ks = k[shift]
+            nxt = np.searchsorted(ks, pk, side="right")
+            has = nxt < len(ks)
+            gap = np.where(has, ks[np.minimum(nxt, len(ks) - 1)] - pk, 2**62)
+            pok &= ~(gap <= self.shift)
+        final = pk <= k[-1] - self.shift
+        state.pend_k, state.pend_t = pk[~final], pt[~final]
+        state.pend_A, state.pend_B, state.pend_ok = pA[~final], pB[~final], pok[~final]
+        use = final & pok
+        state.rows_seen += int(np.count_nonzero(final))
+        state.rows_used += int(np.count_nonzero(use))
+        return pt[use], pA[use], pB[use]
+
+    def flush(self, state: GateState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Release the rows still waiting for look-ahead (end of data or of a segment)."""
+        use = state.pend_ok
+        out = (state.pend_t[use], state.pend_A[use], state.pend_B[use])
+        state.rows_seen += len(state.pend_k)
+        state.rows_used += int(np.count_nonzero(use))
+        state.pend_k = np.empty(0, np.int64)
+        state.pend_t = np.empty(0)
+        state.pend_A = np.empty((0, 3))
+        state.pend_B = np.empty(0)
+        state.pend_ok = np.empty(0, bool)
+        return out

@@ -1,0 +1,510 @@
+"""The signal chain as one object: frames in (with their timestamps), mass estimates out.
+
+decode → align (100 Hz, zero-order hold) → ring buffer → regress → filter → gate → downsample
+(10 Hz) → estimator. ``canmass replay`` and the daemon both drive exactly this class; it does no
+I/O and reads no clock: time is the frames' timestamps.
+
+Per frame, ``feed`` does one dict lookup (unknown ids stop there) and two list appends; all
+numeric work runs vectorised over the frames and ticks between two output boundaries.
+
+Time handling: a frame older than the last aligned tick is applied at the next tick (counted as
+``late``). A jump of more than ``gap_s`` backwards (``rewinds``) or forwards (``gaps``) ends the
+current segment: the chain flushes, then restarts its filter and start-up exclusion at the new
+time; the estimator keeps what it learned. Output boundaries inside a forward gap are reported
+as ``STALE`` (at most ``max_gap_estimates`` of them; longer gaps skip the rest).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import cantools.database
+import numpy as np
+
+from canmass.config import WHEEL_ROLES, Config, ConfigError, load_config
+from canmass.core import filter as lowpass
+from canmass.core.align import AlignState, add_samples, align
+from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
+from canmass.core.gate import Gate, GateState
+from canmass.core.regress import Regressor, RegressState, rotating_mass
+from canmass.core.ringbuffer import RingBuffer
+from canmass.core.types import Estimate, FrameLike, Status
+
+#: Roles that never invalidate a tick (a stale one falls back to the config's environment).
+OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure"})
+STATE_VERSION = 1
+#: Operating point at which the raw noise stds are propagated to the columns.
+V_NOMINAL_MPS = 20.0
+OMEGA_NOMINAL_RAD_S = 2500 * 2 * math.pi / 60
+TORQUE_NOMINAL_NM = 100.0
+
+
+@dataclass
+class _Slot:
+    """Pending frames of one configured message."""
+
+    plan: MessagePlan
+    cols: tuple[int, ...]  #: aligner column of each codec
+    ts: list[float] = field(default_factory=list)
+    data: list[Any] = field(default_factory=list)
+    frames: int = 0
+    short: int = 0
+    out_of_range: int = 0
+    failed: int = 0
+    first_ts: float = math.inf
+    last_ts: float = -math.inf
+
+
+def used_roles(cfg: Config) -> list[str]:
+    """The roles the chain reads: the force model's, the gate's, and ambient ones."""
+    from canmass.config import FORCE_MODELS
+
+    roles = set(FORCE_MODELS[cfg.force_model]) | {"vehicle_speed", "acceleration"}
+    for r in ("gear", "brake", "ambient_temperature", "ambient_pressure"):
+        if cfg.has(r):
+            roles.add(r)
+    if all(cfg.has(w) for w in WHEEL_ROLES):
+        roles.update(WHEEL_ROLES)
+    return sorted(r for r in roles if cfg.has(r))
+
+
+def column_noise_std(cfg: Config, sos: np.ndarray) -> list[float]:
+    """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact).
+
+    Raw stds (``cfg.noise(role)``) are propagated through the force model at a nominal operating
+    point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear) and scaled by the filter's noise gain
+    √Σh²; the a_x in ``m_rot·a_x`` is a difference quotient of v, with its own gain.
+    """
+    veh = cfg.vehicle
+    gain = lowpass.noise_gain(sos)
+    dgain = lowpass.derivative_noise_gain(sos, cfg.rate_hz)
+    rho = cfg.environment.air_pressure_pa / (287.1 * cfg.environment.air_temperature_k)
+    s_v = cfg.noise("vehicle_speed")
+    s_acc = cfg.noise("acceleration") * gain
+    s_drag = rho * veh.frontal_area_m2 * V_NOMINAL_MPS * s_v * gain  # d(ρ/2 A v²)/dv · σ_v
+    if veh.gear_inertia_kgm2:
+        inertia = float(np.median(veh.gear_inertia_kgm2))
+    else:
+        inertia = veh.rotating_inertia_kgm2
+    m_rot = float(rotating_mass(inertia, veh.wheel_radius_m))
+    eta = veh.drivetrain_efficiency
+    if cfg.force_model == "clutch_torque":
+        ratio = float(np.median(veh.gear_ratios)) if veh.gear_ratios else 1.0
+        s_f = cfg.noise("clutch_torque") * ratio * veh.final_drive_ratio * eta / veh.wheel_radius_m
+    elif cfg.force_model == "engine_power":
+        s_f = (
+            math.hypot(
+                OMEGA_NOMINAL_RAD_S * cfg.noise("engine_torque"),
+                TORQUE_NOMINAL_NM * cfg.noise("engine_speed"),
+            )
+            * eta
+            / V_NOMINAL_MPS
+        )
+    else:
+        ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
+        s_f = cfg.noise("motor_torque") * ratio * eta / veh.wheel_radius_m
+    s_b = math.hypot(s_f * gain, m_rot * s_v * dgain)
+    return [0.0, float(s_acc), float(s_drag), float(s_b)]
+
+
+class Pipeline:
+    """The core chain for one config + DBC; see the module docstring."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        db: cantools.database.Database,
+        *,
+        method: str | None = None,
+        gap_s: float = 1.0,
+        max_gap_estimates: int = 60,
+        estimator: Any = None,
+    ) -> None:
+        plan, problems = bind(cfg, db)
+        errors = [p for p in problems if p.severity == "error"]
+        if errors:
+            raise ConfigError(errors)
+        self.cfg = cfg
+        self.db = db
+        self.plan: DecodePlan = plan
+        self.warnings = [p for p in problems if p.severity != "error"]
+        self.gap_s = float(gap_s)
+        self.max_gap_estimates = int(max_gap_estimates)
+        self.period = cfg.output.period_s
+        self.rate = cfg.rate_hz
+
+        roles = used_roles(cfg)
+        self.roles = roles
+        keys = [k for k in sorted(plan.sources) if k[0] in roles]
+        self._col = {key: j for j, key in enumerate(keys)}
+        self._keys = keys
+        timeouts = np.array([cfg.timeout_s(r) for r, _ in keys])
+        self._required = np.array([r not in OPTIONAL_ROLES for r, _ in keys])
+        self._align = AlignState(self.rate, timeouts)
+        self._slots: dict[int, _Slot] = {}
+        for fid, mp in plan.messages.items():
+            cols = tuple(self._col.get(c.key, -1) for c in mp.codecs)
+            if any(c >= 0 for c in cols):
+                self._slots[fid] = _Slot(mp, cols)
+        self.ids = frozenset(self._slots)
+
+        self.sos = lowpass.design(cfg.filter, self.rate)
+        self.noise_std = column_noise_std(cfg, self.sos)
+        self._regress = Regressor(cfg)
+        self._rstate = RegressState()
+        self._fstate = lowpass.FilterState(self.sos, 9)
+        veh = cfg.vehicle
+        self._gate = Gate(
+            cfg.gate,
+            self.rate,
+            cfg.rows_hz,
+            driven_axle=veh.driven_axle,
+            track_width_m=veh.track_width_m,
+            wheels=all(w in roles for w in WHEEL_ROLES),
+        )
+        self._gstate = GateState()
+        width = len(keys)
+        self._ring = RingBuffer(int(self.rate * 30), 2 + 2 * width)
+        self.chunk = int(self.rate * 10)
+        self.method = method or cfg.estimator.method
+        if estimator is None:
+            from canmass.core.estimator import make_estimator
+
+            estimator = make_estimator(cfg, self.noise_std, self.method)
+        self.estimator = estimator
+
+        self.counters: dict[str, int] = {
+            "frames": 0,
+            "decoded": 0,
+            "unknown_id": 0,
+            "short_dlc": 0,
+            "remote": 0,
+            "error": 0,
+            "wrong_format": 0,
+            "out_of_range": 0,
+            "decode_failed": 0,
+            "late": 0,
+            "gaps": 0,
+            "rewinds": 0,
+            "ticks": 0,
+            "ticks_stale": 0,
+            "rows": 0,
+            "rows_used": 0,
+        }
+        self._last_ts = -math.inf
+        self._next_boundary = math.inf
+        self._k_next: int | None = None  # next tick to align (None: no segment yet)
+        self._pending = 0
+        self._max_pending = 50_000
+        self.last_data_ts: float | None = None
+        self.first_data_ts: float | None = None
+
+    # ---------------------------------------------------------------- interface
+
+    def can_filters(self) -> list[dict]:
+        """python-can ``can_filters`` admitting exactly the configured input ids."""
+        out = []
+        for fid, slot in sorted(self._slots.items()):
+            ext = slot.plan.extended
+            mask = 0x1FFFFFFF if ext else 0x7FF
+            out.append({"can_id": fid, "can_mask": mask, "extended": ext})
+        return out
+
+    def feed(self, msgs: Iterable[FrameLike]) -> list[Estimate]:
+        """Consume frames; return one estimate per output boundary of data time crossed."""
+        out: list[Estimate] = []
+        slots = self._slots
+        c = self.counters
+        last = self._last_ts
+        nb = self._next_boundary
+        gap = self.gap_s
+        n_frames = n_unknown = 0
+        for m in msgs:
+            n_frames += 1
+            slot = slots.get(m.arbitration_id)
+            if slot is None:
+                if m.is_error_frame:
+                    c["error"] += 1
+                else:
+                    n_unknown += 1
+                continue
+            if m.is_error_frame:
+                c["error"] += 1
+                continue
+            if m.is_remote_frame:
+                c["remote"] += 1
+                continue
+            if m.is_extended_id != slot.plan.extended:
+                c["wrong_format"] += 1
+                continue
+            ts = m.timestamp
+            if ts >= nb or ts - last > gap or last - ts > gap:
+                self._last_ts = last
+                self._time_event(ts, out)
+                nb = self._next_boundary
+                last = self._last_ts
+            if ts > last:
+                last = ts
+            slot.ts.append(ts)
+            slot.data.append(m.data)
+            self._pending += 1
+            if self._pending >= self._max_pending:
+                self._last_ts = last
+                self._advance(self._tick_ceil(last))
+        self._last_ts = last
+        c["frames"] += n_frames
+        c["unknown_id"] += n_unknown
+        if last > -math.inf:
+            self.last_data_ts = last
+        return out
+
+    def poll(self, now: float) -> Estimate:
+        """The estimate at ``now`` (frames' time base); ``STALE`` when inputs timed out."""
+        if self._k_next is not None and self._last_ts > -math.inf:
+            self._advance(self._tick_ceil(min(now, self._last_ts)))
+        est = self.estimator.estimate(now)
+        if self._k_next is not None and self._stale_at(now):
+            return Estimate(now, est.mass_kg, est.mass_std_kg, Status.STALE, est.updates)
+        return est
+
+    def finish(self) -> list[Estimate]:
+        """End of data: flush every buffer; return the final estimate (at the last data time)."""
+        if self._k_next is None:
+            return [
+                self.estimator.estimate(0.0 if self.last_data_ts is None else self.last_data_ts)
+            ]
+        self._end_segment()
+        flush = getattr(self.estimator, "flush", None)
+        if callable(flush):
+            flush()
+        return [self.estimator.estimate(self._last_ts)]
+
+    def state_dict(self) -> dict:
+        """What a restart should keep: the estimator's state (its prior for the next run)."""
+        return {"version": STATE_VERSION, "estimator": self.estimator.to_dict()}
+
+    def load_state(self, d: dict) -> None:
+        """Resume the estimator from ``state_dict()``; raise ``ValueError`` if incompatible."""
+        if not isinstance(d, dict) or d.get("version") != STATE_VERSION or "estimator" not in d:
+            raise ValueError("pipeline state: unknown version or layout")
+        est_cls = type(self.estimator)
+        loader = getattr(self.estimator, "load_dict", None)
+        if callable(loader):
+            loader(d["estimator"])
+            return
+        from canmass.core.estimator import estimator_from_dict
+
+        self.estimator = estimator_from_dict(self.cfg, d["estimator"], self.noise_std, est_cls)
+
+    def message_stats(self) -> dict[str, dict[str, float]]:
+        """Per configured message: frames seen, short/out-of-range/failed counts, rate (Hz)."""
+        out = {}
+        for slot in self._slots.values():
+            span = slot.last_ts - slot.first_ts
+            rate = (slot.frames - 1) / span if slot.frames > 1 and span > 0 else 0.0
+            out[slot.plan.name] = {
+                "frames": slot.frames,
+                "short_dlc": slot.short,
+                "out_of_range": slot.out_of_range,
+                "decode_failed": slot.failed,
+                "rate_hz": rate,
+            }
+        return out
+
+    @property
+    def gate_stats(self) -> dict[str, Any]:
+        g = self._gstate
+        return {"rows": g.rows_seen, "rows_used": g.rows_used, "excluded_by": dict(g.excluded_by)}
+
+    # ---------------------------------------------------------------- time
+
+    def _tick_ceil(self, ts: float) -> int:
+        """First tick index at or after ``ts`` (ticks strictly before ``ts`` are final)."""
+        return math.ceil(ts * self.rate - 1e-9)
+
+    def _boundary_after(self, ts: float) -> float:
+        return (math.floor(ts / self.period + 1e-9) + 1) * self.period
+
+    def _time_event(self, ts: float, out: list[Estimate]) -> None:
+        """Rare path of ``feed``: first frame, a boundary crossed, a gap or a rewind."""
+        last = self._last_ts
+        if self._k_next is None:
+            self._start_segment(ts)
+            return
+        if ts - last > self.gap_s or last - ts > self.gap_s:
+            self._end_segment()
+            if ts > last:
+                self.counters["gaps"] += 1
+                emitted = 0
+                while self._next_boundary <= ts:
+                    if emitted < self.max_gap_estimates:
+                        out.append(self._boundary_estimate(self._next_boundary))
+                        emitted += 1
+                    else:
+                        self._next_boundary = self._boundary_after(ts)
+                        break
+                    self._next_boundary += self.period
+            else:
+                self.counters["rewinds"] += 1
+            self._start_segment(ts)
+            return
+        self._advance(self._tick_ceil(ts))
+        while self._next_boundary <= ts:
+            out.append(self._boundary_estimate(self._next_boundary))
+            self._next_boundary += self.period
+
+    def _start_segment(self, ts: float) -> None:
+        k0 = self._tick_ceil(ts)
+        self._k_next = k0
+        self._align.reset()
+        self._rstate.reset()
+        self._fstate.reset()
+        self._ring.clear()
+        self._gstate.until = k0 - 1  # filter start sets the start-up window
+        self._next_boundary = self._boundary_after(ts)
+        self._last_ts = ts
+        if self.first_data_ts is None:
+            self.first_data_ts = ts
+
+    def _end_segment(self) -> None:
+        """Align everything seen (ticks up to the last frame, inclusive) and release the rows."""
+        if self._k_next is None:
+            return
+        self._advance(math.floor(self._last_ts * self.rate + 1e-9) + 1)
+        t, A, B = self._gate.flush(self._gstate)
+        self._update(t, A, B)
+
+    def _stale_at(self, t: float) -> bool:
+        newest = self._align.newest_ts()
+        for slot in self._slots.values():
+            if slot.ts:
+                for c in slot.cols:
+                    if c >= 0:
+                        newest[c] = max(newest[c], slot.ts[-1])
+        age = t - newest
+        return bool(np.any(self._required & (age > self._align.timeouts_s)))
+
+    def _boundary_estimate(self, t: float) -> Estimate:
+        est = self.estimator.estimate(t)
+        if self._stale_at(t):
+            return Estimate(t, est.mass_kg, est.mass_std_kg, Status.STALE, est.updates)
+        return est
+
+    # ---------------------------------------------------------------- numeric work
+
+    def _decode_pending(self) -> None:
+        c = self.counters
+        for slot in self._slots.values():
+            if not slot.ts:
+                continue
+            ts, data = slot.ts, slot.data
+            slot.ts, slot.data = [], []
+            n = len(ts)
+            slot.frames += n
+            slot.first_ts = min(slot.first_ts, ts[0])
+            slot.last_ts = max(slot.last_ts, ts[-1])
+            blk = decode_block(slot.plan, ts, data)
+            slot.short += blk.short
+            slot.out_of_range += blk.out_of_range
+            slot.failed += blk.failed
+            c["short_dlc"] += blk.short
+            c["out_of_range"] += blk.out_of_range
+            c["decode_failed"] += blk.failed
+            c["decoded"] += n - blk.short
+            for j, col in enumerate(slot.cols):
+                if col < 0:
+                    continue
+                ok = blk.ok[:, j]
+                if ok.all():
+                    add_samples(self._align, col, blk.ts, blk.values[:, j])
+                else:
+                    add_samples(self._align, col, blk.ts[ok], blk.values[ok, j])
+        self._pending = 0
+
+    def _advance(self, k_end: int) -> None:
+        """Align ticks up to ``k_end`` (exclusive) and run the block stages over them."""
+        if self._k_next is None:
+            return
+        self._decode_pending()
+        while self._k_next < k_end:
+            k1 = min(k_end, self._k_next + self.chunk)
+            before = self._align.late
+            blk = align(self._align, self._k_next, k1)
+            self.counters["late"] += self._align.late - before
+            self._k_next = k1
+            self._ring.push(
+                np.column_stack([blk.k.astype(np.float64), blk.t, blk.values, blk.fresh])
+            )
+            self._run_blocks()
+
+    def _run_blocks(self) -> None:
+        width = len(self._keys)
+        while len(self._ring):
+            rows = self._ring.pop(self.chunk)
+            k = rows[:, 0].astype(np.int64)
+            t = rows[:, 1]
+            values = rows[:, 2 : 2 + width]
+            fresh = rows[:, 2 + width :] != 0
+            self._process(k, t, values, fresh)
+
+    def _roles(self, values: np.ndarray, fresh: np.ndarray) -> tuple[dict, np.ndarray]:
+        roles: dict[str, np.ndarray] = {}
+        brake = None
+        for (role, _), j in self._col.items():
+            v = values[:, j]
+            if role == "brake":
+                on = np.where(np.isfinite(v), v != 0, False)
+                brake = on if brake is None else (brake | on)
+            elif role in OPTIONAL_ROLES:
+                roles[role] = np.where(fresh[:, j], v, np.nan)
+            else:
+                roles[role] = v
+        if brake is not None:
+            roles["brake"] = brake.astype(np.float64)
+        stale = np.any(~fresh[:, self._required], axis=1) if self._required.any() else None
+        if stale is None:
+            stale = np.zeros(len(values), bool)
+        return roles, stale
+
+    def _process(self, k: np.ndarray, t: np.ndarray, values: np.ndarray, fresh: np.ndarray) -> None:
+        roles, stale = self._roles(values, fresh)
+        self.counters["ticks"] += len(k)
+        self.counters["ticks_stale"] += int(np.count_nonzero(stale))
+        ch, ev = self._regress.run(self._rstate, roles, stale)
+        if self._fstate.zi is None:
+            good = np.flatnonzero((ev & 1) == 0)
+            if len(good) == 0:
+                filtered = ch  # nothing valid yet: excluded anyway (stale)
+                self._gate.run(self._gstate, k, t, filtered, ev)
+                return
+            i0 = int(good[0])
+            self._gstate.until = max(self._gstate.until, int(k[i0]) + self._gate.startup - 1)
+            head = ch[:i0]
+            filtered = np.concatenate([head, lowpass.run(self._fstate, ch[i0:])])
+        else:
+            filtered = lowpass.run(self._fstate, ch)
+        tr, A, B = self._gate.run(self._gstate, k, t, filtered, ev)
+        self._update(tr, A, B)
+
+    def _update(self, t: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+        self.counters["rows"] = self._gstate.rows_seen
+        self.counters["rows_used"] = self._gstate.rows_used
+        if len(t):
+            self.estimator.update(t, A, B)
+
+
+def open_pipeline(
+    cfg_path: str | None, method: str | None = None, **kwargs: Any
+) -> tuple[Config, Pipeline]:
+    """Load the config (default when None) and its DBC; build the pipeline.
+
+    Raises ``ConfigError`` (config or binding problems) or ``canmass.dbc.DbcError``.
+    """
+    from canmass.dbc import load_dbc
+
+    cfg = load_config(cfg_path)
+    loaded = load_dbc(cfg.dbc)
+    return cfg, Pipeline(cfg, loaded.db, method=method, **kwargs)

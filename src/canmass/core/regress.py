@@ -1,0 +1,212 @@
+"""Regress stage: aligned role values → the model's quantities (eq. 11–15), vectorised per block.
+
+Model (eq. 11) with the accelerometer correction (eq. 14) rewritten as the MISO form (eq. 13):
+
+    B = F − m_rot·a_x = (m f_r)·(g cos α) + m·a_CAN + c_x·(ρ/2·A·v²)
+
+Linear quantities (a_CAN, a_x = dv/dt, ρ/2·A·v², B, speeds) are formed per 100 Hz tick *before*
+the low-pass filter so that filtering both sides keeps the linear relation exact;
+``g cos α`` follows from the filtered a_CAN and dv/dt after filtering (``finish_rows``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from canmass.config import R_DRY_AIR, Config, G
+
+#: Channels the regress stage hands to the filter, in this column order.
+CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr")
+CH = {name: i for i, name in enumerate(CHANNELS)}
+
+#: Event bits per tick (any set bit excludes the tick, dilated by the gate).
+EV_STALE = 1
+EV_BRAKE = 2
+EV_OPEN_CLUTCH = 4  #: gear 0: neutral or clutch open (coasting)
+EV_GEAR_INVALID = 8
+EV_SHIFT = 16
+EV_LOW_SPEED = 32  #: engine_power model: v too small to divide by
+
+
+def tractive_force_clutch(
+    torque: np.ndarray, gear_ratio: np.ndarray, final_drive: float, eta: float, radius: float
+) -> np.ndarray:
+    """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn."""
+    return torque * gear_ratio * final_drive * eta / radius
+
+
+def tractive_force_engine_power(
+    torque: np.ndarray, omega: np.ndarray, v: np.ndarray, eta: float, v_floor: float
+) -> np.ndarray:
+    """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``."""
+    return eta * torque * omega / np.maximum(np.abs(v), v_floor)
+
+
+def tractive_force_motor(torque: np.ndarray, ratio: float, eta: float, radius: float) -> np.ndarray:
+    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn."""
+    return torque * ratio * eta / radius
+
+
+def rotating_mass(inertia_kgm2: np.ndarray | float, radius: float) -> np.ndarray | float:
+    """Equivalent mass of the rotating parts, eq. (12): m_rot = J_red,i / r_dyn²."""
+    return inertia_kgm2 / (radius * radius)
+
+
+def air_density(pressure_pa: np.ndarray | float, temperature_k: np.ndarray | float):
+    """Dry-air density, eq. (15): ρ = p / (R_s,dry · T)."""
+    return pressure_pa / (R_DRY_AIR * temperature_k)
+
+
+def sin_grade(a_can: np.ndarray, a_x: np.ndarray) -> np.ndarray:
+    """Road grade from the accelerometer, eq. (14) solved for α: sin α = (a_CAN − a_x) / g."""
+    return np.clip((a_can - a_x) / G, -1.0, 1.0)
+
+
+def drag_regressor(rho: np.ndarray | float, area_m2: float, v: np.ndarray) -> np.ndarray:
+    """Aerodynamic column of eq. (13): ρ/2 · A · v² (its parameter is c_x)."""
+    return 0.5 * rho * area_m2 * v * v
+
+
+def regression_output(force: np.ndarray, m_rot: np.ndarray, a_x: np.ndarray) -> np.ndarray:
+    """Output of eq. (13): B = F − m_rot·a_x (the rotating-inertia term of eq. 11 moved left)."""
+    return force - m_rot * a_x
+
+
+def regression_inputs(sin_a: np.ndarray, a_can: np.ndarray, drag: np.ndarray) -> np.ndarray:
+    """Inputs of eq. (13): A = [g·cos α, a_CAN, ρ/2·A·v²] for X = [m·f_r, m, c_x]."""
+    g_cos = G * np.sqrt(1.0 - sin_a * sin_a)
+    return np.column_stack([g_cos, a_can, drag])
+
+
+@dataclass
+class RegressState:
+    """What regress carries from one block to the next."""
+
+    v_prev: float = np.nan
+    gear_prev: float = np.nan
+
+    def reset(self) -> None:
+        self.v_prev = np.nan
+        self.gear_prev = np.nan
+
+
+class Regressor:
+    """The vehicle's force model and constants, applied to aligned blocks."""
+
+    def __init__(self, cfg: Config) -> None:
+        veh = cfg.vehicle
+        self.cfg = cfg
+        self.model = cfg.force_model
+        self.rate_hz = cfg.rate_hz
+        self.radius = veh.wheel_radius_m
+        self.eta = veh.drivetrain_efficiency
+        self.area = veh.frontal_area_m2
+        self.final = veh.final_drive_ratio
+        self.has_gear = cfg.has("gear")
+        self.ratios = np.array((0.0, *veh.gear_ratios))  # index = gear number, 0 = neutral
+        if veh.gear_inertia_kgm2:
+            inertia = np.array((veh.rotating_inertia_kgm2, *veh.gear_inertia_kgm2))
+        else:
+            inertia = np.full(len(self.ratios), veh.rotating_inertia_kgm2)
+        self.m_rot_by_gear = np.asarray(rotating_mass(inertia, self.radius))
+        self.m_rot_default = float(rotating_mass(veh.rotating_inertia_kgm2, self.radius))
+        self.v_floor = max(cfg.gate.v_min_mps, 1.0)
+        self.motor_ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
+        self.rho_default = float(
+            air_density(cfg.environment.air_pressure_pa, cfg.environment.air_temperature_k)
+        )
+
+    def run(
+        self, state: RegressState, roles: dict[str, np.ndarray], stale: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One aligned block → (channels (n, len(CHANNELS)), event bits (n,) uint8).
+
+        ``roles`` maps a role to its held SI values (brake: the OR of its sources, already 0/1;
+        ambient roles NaN where stale). ``stale`` marks ticks where a required role is stale.
+        """
+        v = roles["vehicle_speed"]
+        n = len(v)
+        out = np.zeros((n, len(CHANNELS)))
+        ev = np.where(stale, EV_STALE, 0).astype(np.uint8)
+        acc = roles["acceleration"]
+        v_prev = np.concatenate(([state.v_prev], v[:-1])) if n else v
+        dvdt = (v - v_prev) * self.rate_hz
+        dvdt = np.where(np.isfinite(dvdt), dvdt, 0.0)
+        if n:
+            state.v_prev = float(v[-1])
+        gear_idx = None
+        if self.has_gear:
+            gear = np.rint(roles["gear"])
+            gear_prev = np.concatenate(([state.gear_prev], gear[:-1])) if n else gear
+            valid_gear = np.isfinite(gear) & (gear >= 0)
+            if self.model == "clutch_torque":  # the force needs the gear's ratio
+                valid_gear &= gear < len(self.ratios)
+            ev |= np.where(~valid_gear, EV_GEAR_INVALID, 0).astype(np.uint8)
+            ev |= np.where(valid_gear & (gear == 0), EV_OPEN_CLUTCH, 0).astype(np.uint8)
+            changed = np.isfinite(gear_prev) & np.isfinite(gear) & (gear != gear_prev)
+            ev |= np.where(changed, EV_SHIFT, 0).astype(np.uint8)
+            if n:
+                state.gear_prev = float(gear[-1])
+            gear_idx = np.where(valid_gear, gear, 0).astype(np.int64)
+        if gear_idx is not None and len(self.cfg.vehicle.gear_inertia_kgm2):
+            in_list = (gear_idx >= 1) & (gear_idx < len(self.m_rot_by_gear))
+            m_rot = np.where(
+                in_list, self.m_rot_by_gear[np.where(in_list, gear_idx, 0)], self.m_rot_default
+            )
+        else:
+            m_rot = np.full(n, self.m_rot_default)
+        if self.model == "clutch_torque":
+            assert gear_idx is not None
+            ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
+            force = tractive_force_clutch(
+                roles["clutch_torque"], ratio, self.final, self.eta, self.radius
+            )
+        elif self.model == "engine_power":
+            force = tractive_force_engine_power(
+                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor
+            )
+            ev |= np.where(np.abs(v) < self.v_floor, EV_LOW_SPEED, 0).astype(np.uint8)
+        else:
+            force = tractive_force_motor(
+                roles["motor_torque"], self.motor_ratio, self.eta, self.radius
+            )
+        if "brake" in roles:
+            ev |= np.where(roles["brake"] != 0, EV_BRAKE, 0).astype(np.uint8)
+        rho = self.density(roles, n)
+        out[:, CH["acc"]] = acc
+        out[:, CH["dvdt"]] = dvdt
+        out[:, CH["drag"]] = drag_regressor(rho, self.area, v)
+        out[:, CH["B"]] = regression_output(force, m_rot, dvdt)
+        out[:, CH["v"]] = v
+        for name, role in zip(
+            ("fl", "fr", "rl", "rr"),
+            ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr"),
+            strict=True,
+        ):
+            if role in roles:
+                out[:, CH[name]] = roles[role]
+        bad = ~np.isfinite(out)
+        if bad.any():
+            ev |= np.where(bad.any(axis=1), EV_STALE, 0).astype(np.uint8)
+            out[bad] = 0.0
+        return out, ev
+
+    def density(self, roles: dict[str, np.ndarray], n: int) -> np.ndarray | float:
+        """ρ per tick from the ambient roles where fresh, else the config's environment."""
+        env = self.cfg.environment
+        if "ambient_temperature" not in roles and "ambient_pressure" not in roles:
+            return self.rho_default
+        temp = roles.get("ambient_temperature", np.full(n, env.air_temperature_k))
+        pres = roles.get("ambient_pressure", np.full(n, env.air_pressure_pa))
+        temp = np.where(np.isfinite(temp) & (temp > 150.0), temp, env.air_temperature_k)
+        pres = np.where(np.isfinite(pres) & (pres > 10_000.0), pres, env.air_pressure_pa)
+        return air_density(pres, temp)
+
+
+def finish_rows(filtered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Filtered channels → (A (n, 3), B (n,)) of eq. (13); the grade from eq. (14)."""
+    acc = filtered[:, CH["acc"]]
+    sin_a = sin_grade(acc, filtered[:, CH["dvdt"]])
+    return regression_inputs(sin_a, acc, filtered[:, CH["drag"]]), filtered[:, CH["B"]].copy()
