@@ -1,0 +1,738 @@
+"""The mass estimator: gated 10 Hz regression rows in, ``Estimate`` out (paper IV-D/E, V).
+
+Rows (design.md, eq. 11–15): ``A = [g·cos α, a_CAN, ρ/2·A_f·v²]``, ``B = F − m_rot·dv/dt``,
+``X = [m·f_r, m, c_x]``; the mass is ``X[1]``. Column 0 is exact (mixed LS–TLS), the other columns
+and ``B`` carry the (filtered) noise stds ``noise_std`` (4 values, one per column of ``[A B]``).
+
+Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E):
+
+1. outlier treatment (eq. 16–19, robust band; :mod:`canmass.core.outliers`) with a batch fit;
+2. excitation test (eq. 20, scale-free: :func:`canmass.core.outliers.relative_excitation`); a
+   batch that fails is kept and more rows are buffered (the paper's "more data is buffered"), up to
+   ``MAX_BUFFER_BATCHES`` batches, after which the oldest rows slide out;
+3. load-change test (innovation of the batch against the running solution, see
+   :meth:`MassEstimator._innovation`);
+4. the incremental update (eq. 5–10) of the solver; each row enters the solver at most once, so
+   the running solution equals batch TLS on all accepted rows (the paper's overlapping sliding
+   window is not used: it would count rows twice).
+
+Uncertainty (``mass_std_kg``). The rows come from a 1 Hz low-pass sampled at 10 Hz, so neighbouring
+rows are strongly correlated, and the residual is dominated by unmodelled forces (gusts, cornering,
+grade error) rather than by sensor noise. The classical TLS covariance (white rows, residual-based
+σ) is therefore several times too small. This module uses a *batch-means sandwich* (cluster-robust
+covariance with the batches as clusters, plus a Bartlett-weighted lag-1 term between contiguous
+batches, i.e. Newey–West on batch scores)::
+
+    cov = (AᵀA − C)⁻¹ · Ŝ · (AᵀA − C)⁻¹ · K/(K − p),
+    Ŝ = Σ_k u_k u_kᵀ + ½·Σ_k (u_k u_{k−1}ᵀ + u_{k−1} u_kᵀ),   u_k = Σ_{i∈k} a_i(b_i − a_iᵀx) + n_k·h
+
+where ``C`` is the TLS noise correction of the normal equations, ``h = C·x/N`` the per-row share
+of it (so that Σ u_k = 0), K the (effective) number of batches and p = 3. It needs no model of
+the correlation: any correlation shorter than a batch (5 s ≫ the filter's ~0.3 s) is summed inside
+``u_k``; the lag-1 term covers correlation reaching into the next batch. It is kept in constant
+memory for the *current* x (``u_k`` is linear in ``[1, x, h]``, so Ŝ is a fixed quadratic form
+whose 3·7·3·7 coefficients are accumulated; :class:`ScoreStats`). The reported variance is the
+larger of this and the classical one. Why not a per-batch autocorrelation estimate: it needs
+a model of how the residual and regressor correlations combine (the product, not either one),
+and 50 correlated rows estimate an autocorrelation poorly; batch means need neither.
+
+Statuses produced: NO_DATA (no solution yet), CONVERGING, VALID (``mass_std/mass <=
+valid_rel_std`` after ``min_updates`` batches; left again only above ``VALID_HYSTERESIS`` times
+the threshold), LOAD_CHANGE (a jump was detected; until VALID again), OUT_OF_RANGE (the solution
+left ``mass_min_kg..mass_max_kg``; the mass is clamped). STALE and FAULT are set by the pipeline
+and the daemon. State changes happen in :meth:`update` only; :meth:`estimate` is a read that never
+raises.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from canmass.config import R_DRY_AIR, Config, EstimatorSettings
+from canmass.core.outliers import outlier_treatment, relative_excitation
+from canmass.core.rls import RecursiveLS
+from canmass.core.tls import IncrementalTLS, tls
+from canmass.core.types import Estimate, Status
+
+__all__ = [
+    "DEFAULT_EXCITATION_MAX",
+    "DEFAULT_NOISE_STD",
+    "EXACT_COLUMNS",
+    "MASS_INDEX",
+    "MassEstimator",
+    "RlsMassEstimator",
+    "ScoreStats",
+    "default_noise_std",
+    "make_estimator",
+]
+
+N_INPUTS = 3
+MASS_INDEX = 1
+EXACT_COLUMNS = (0,)
+STATE_VERSION = 1
+
+#: Excitation threshold (eq. 20, scale-free): largest relative mass std a batch alone may give.
+DEFAULT_EXCITATION_MAX = 0.25
+#: The buffer grows up to this many batches while the excitation test fails, then slides.
+MAX_BUFFER_BATCHES = 6
+#: A batch whose outlier band keeps fewer than this fraction of its rows is rejected.
+MIN_KEPT_FRACTION = 0.5
+#: VALID is left only when the relative std exceeds this multiple of ``valid_rel_std``.
+VALID_HYSTERESIS = 1.5
+#: Load change: |z| above this many (calibrated) sigmas, on two consecutive batches ...
+LOAD_Z = 5.0
+#: ... and a jump of at least this fraction of the running mass.
+LOAD_MIN_REL = 0.02
+#: Innovations remembered to calibrate the load-change statistic, and the minimum before testing.
+LOAD_HISTORY = 30
+LOAD_HISTORY_MIN = 5
+#: Two accepted batches closer than this (s) count as contiguous for the lag-1 covariance term.
+CONTIGUOUS_GAP_S = 1.0
+#: Filtered noise stds used when none are given (generic car, 1 Hz Butterworth): [A B] columns.
+DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
+
+
+# --------------------------------------------------------------------------------------------
+# batch-means sandwich covariance
+
+
+class ScoreStats:
+    """Constant-memory batch-means (cluster) sandwich covariance for the current solution.
+
+    Each batch ``k`` is summarised by ``W_k = [c_k | −M_k | n_k·I]`` (3×7) with ``M_k = Σ a aᵀ``,
+    ``c_k = Σ a b`` and ``n_k = Σ w`` (row weights), so its score at ``x`` is ``u_k = W_k·ξ`` with
+    ``ξ = [1, x, h]``. The sums ``Q = Σ W_k ⊗ W_k`` and ``L = Σ W_k ⊗ W_{k−1}`` (contiguous pairs)
+    make ``Ŝ(x)`` available for any ``x`` at a cost independent of the rows seen. Forgetting λ
+    (per row) ages the linear sums by ``λ^k`` and the quadratic ones by ``λ^{2k}``.
+    """
+
+    def __init__(self, n: int = N_INPUTS, forgetting: float = 1.0) -> None:
+        self.n = n
+        self.forgetting = float(forgetting)
+        w = 2 * n + 1
+        self.Q = np.zeros((n, w, n, w))
+        self.L = np.zeros((n, w, n, w))
+        self.M = np.zeros((n, n))
+        self.N = 0.0
+        self.k_sum = 0.0  #: Σ ω_k (cluster age weights)
+        self.k_sq = 0.0  #: Σ ω_k²
+        self.clusters = 0
+        self.last_W: np.ndarray | None = None
+        self.last_t: float | None = None
+
+    def add(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
+        """Add one batch (cluster) of rows in time order."""
+        k = a.shape[0]
+        n = self.n
+        lam = self.forgetting
+        if lam < 1.0:
+            f = lam**k
+            w = lam ** (k - 1 - np.arange(k))
+        else:
+            f = 1.0
+            w = np.ones(k)
+        aw = a * w[:, None]
+        m_k = aw.T @ a
+        c_k = aw.T @ b
+        n_k = float(w.sum())
+        W = np.zeros((n, 2 * n + 1))
+        W[:, 0] = c_k
+        W[:, 1 : n + 1] = -m_k
+        W[:, n + 1 :] = n_k * np.eye(n)
+        contiguous = (
+            self.last_W is not None
+            and self.last_t is not None
+            and float(t[0]) - self.last_t <= CONTIGUOUS_GAP_S
+        )
+        if f != 1.0:
+            self.Q *= f * f
+            self.L *= f * f
+            self.M *= f
+            self.N *= f
+            self.k_sum *= f
+            self.k_sq *= f * f
+            if self.last_W is not None:
+                self.last_W = self.last_W * f
+        self.Q += np.einsum("ia,jb->iajb", W, W)
+        if contiguous:
+            self.L += np.einsum("ia,jb->iajb", W, self.last_W)
+        self.M += m_k
+        self.N += n_k
+        self.k_sum += 1.0
+        self.k_sq += 1.0
+        self.clusters += 1
+        self.last_W = W
+        self.last_t = float(t[-1])
+
+    @property
+    def effective_clusters(self) -> float:
+        return 0.0 if self.k_sq == 0 else self.k_sum**2 / self.k_sq
+
+    def covariance(self, x: np.ndarray, correction: np.ndarray) -> np.ndarray | None:
+        """Sandwich covariance of ``x`` or ``None`` with too few batches (K ≤ p + 1)."""
+        n = self.n
+        k_eff = self.effective_clusters
+        if k_eff <= n + 1 or self.N <= 0:
+            return None
+        h = correction @ x / self.N
+        xi = np.concatenate([[1.0], x, h])
+        s0 = np.einsum("iajb,a,b->ij", self.Q, xi, xi)
+        s1 = np.einsum("iajb,a,b->ij", self.L, xi, xi)
+        s = s0 + 0.5 * (s1 + s1.T)
+        try:
+            bread = np.linalg.inv(self.M - correction)
+        except np.linalg.LinAlgError:
+            return None
+        cov = bread @ s @ bread.T * (k_eff / (k_eff - n))
+        return 0.5 * (cov + cov.T)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n": self.n,
+            "forgetting": self.forgetting,
+            "Q": self.Q.reshape(-1).tolist(),
+            "L": self.L.reshape(-1).tolist(),
+            "M": self.M.reshape(-1).tolist(),
+            "N": self.N,
+            "k_sum": self.k_sum,
+            "k_sq": self.k_sq,
+            "clusters": self.clusters,
+            "last_W": None if self.last_W is None else self.last_W.reshape(-1).tolist(),
+            "last_t": self.last_t,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ScoreStats:
+        obj = cls(int(d["n"]), float(d["forgetting"]))
+        obj.Q = np.array(d["Q"], dtype=float).reshape(obj.Q.shape)
+        obj.L = np.array(d["L"], dtype=float).reshape(obj.L.shape)
+        obj.M = np.array(d["M"], dtype=float).reshape(obj.M.shape)
+        obj.N = float(d["N"])
+        obj.k_sum = float(d["k_sum"])
+        obj.k_sq = float(d["k_sq"])
+        obj.clusters = int(d["clusters"])
+        lw = d["last_W"]
+        obj.last_W = None if lw is None else np.array(lw, dtype=float).reshape(obj.n, 2 * obj.n + 1)
+        obj.last_t = None if d["last_t"] is None else float(d["last_t"])
+        return obj
+
+
+# --------------------------------------------------------------------------------------------
+# the estimator
+
+
+def _ls_fit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Ordinary least squares; ``ValueError`` when the inputs are rank deficient."""
+    if a.shape[0] <= a.shape[1]:
+        raise ValueError("fewer rows than unknowns")
+    x, _, rank, sv = np.linalg.lstsq(a, b, rcond=None)
+    if rank < a.shape[1] or sv[-1] <= 1e-12 * sv[0]:
+        raise ValueError("input columns are rank deficient")
+    return x
+
+
+class MassEstimator:
+    """Noise-scaled incremental TLS mass estimator (the paper's scheme, IV-E), see module doc."""
+
+    method = "tls"
+
+    def __init__(
+        self,
+        settings: EstimatorSettings,
+        *,
+        mass_min_kg: float,
+        mass_max_kg: float,
+        noise_std: Sequence[float] | None = None,
+        mass_prior_kg: float | None = None,
+        rows_hz: float = 10.0,
+    ) -> None:
+        if not mass_min_kg < mass_max_kg:
+            raise ValueError(f"mass_min_kg {mass_min_kg} must be below mass_max_kg {mass_max_kg}")
+        self.settings = settings
+        self.mass_min_kg = float(mass_min_kg)
+        self.mass_max_kg = float(mass_max_kg)
+        std = DEFAULT_NOISE_STD if noise_std is None else tuple(float(s) for s in noise_std)
+        if len(std) != N_INPUTS + 1:
+            raise ValueError(f"noise_std needs {N_INPUTS + 1} values, got {len(std)}")
+        self.noise_std: tuple[float, ...] = std
+        self.mass_prior_kg = None if mass_prior_kg is None else float(mass_prior_kg)
+        self.rows_hz = float(rows_hz)
+        self.batch_rows = max(N_INPUTS + 2, round(settings.batch_s * self.rows_hz))
+        self.max_rows = MAX_BUFFER_BATCHES * self.batch_rows
+        self.excitation_max = (
+            DEFAULT_EXCITATION_MAX if settings.excitation_max is None else settings.excitation_max
+        )
+        self._buf_t = np.zeros(0)
+        self._buf_a = np.zeros((0, N_INPUTS))
+        self._buf_b = np.zeros(0)
+        self._need = self.batch_rows
+        self.counters: dict[str, int] = {
+            "rows_in": 0,
+            "rows_nonfinite": 0,
+            "rows_outliers": 0,
+            "rows_dropped": 0,
+            "batches_tried": 0,
+            "batches_accepted": 0,
+            "batches_degenerate": 0,
+            "batches_outliers": 0,
+            "batches_no_excitation": 0,
+            "load_changes": 0,
+        }
+        self._z_hist: list[float] = []
+        self._pending: dict[str, Any] | None = None
+        self._load_change = False
+        self._valid = False
+        self._restart()
+        self._status = Status.NO_DATA
+        self._mass = self._default_mass()
+        self._std = self._range_std()
+
+    # -- solver hooks (the RLS baseline overrides these) ---------------------------------------
+    def _new_solver(self) -> IncrementalTLS | RecursiveLS:
+        return IncrementalTLS(N_INPUTS, self.noise_std, EXACT_COLUMNS, self.settings.forgetting)
+
+    def _fit(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return tls(a, b, self.noise_std, EXACT_COLUMNS)
+
+    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(x, classical covariance, noise correction C)`` or None."""
+        solver = self.solver
+        assert isinstance(solver, IncrementalTLS)
+        try:
+            r = solver.result()
+        except ValueError:
+            return None
+        return r.x, r.covariance, r.correction
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _restart(self) -> None:
+        self.solver = self._new_solver()
+        self.stats = ScoreStats(N_INPUTS, self.settings.forgetting)
+        self.updates = 0
+
+    def _default_mass(self) -> float:
+        if self.mass_prior_kg is not None:
+            return self.mass_prior_kg
+        return 0.5 * (self.mass_min_kg + self.mass_max_kg)
+
+    def _range_std(self) -> float:
+        """Std of a uniform distribution over the plausible range (the 'know nothing' std)."""
+        return (self.mass_max_kg - self.mass_min_kg) / math.sqrt(12.0)
+
+    # -- input --------------------------------------------------------------------------------
+    def update(self, t: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+        """Add gated, valid 10 Hz rows in time order (``t (k,)``, ``A (k, 3)``, ``B (k,)``).
+
+        Rows holding NaN/inf are dropped and counted (``counters['rows_nonfinite']``); a shape
+        mismatch is a programming error and raises ``ValueError``.
+        """
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        aa = np.asarray(A, dtype=float)
+        bb = np.asarray(B, dtype=float).reshape(-1)
+        if aa.ndim == 1 and aa.size == N_INPUTS:
+            aa = aa.reshape(1, N_INPUTS)
+        if aa.ndim != 2 or aa.shape[1] != N_INPUTS or not (aa.shape[0] == bb.size == tt.size):
+            raise ValueError(
+                f"update needs t (k,), A (k, {N_INPUTS}), B (k,); got {tt.shape}, {aa.shape}, "
+                f"{bb.shape}"
+            )
+        if tt.size == 0:
+            return
+        ok = np.isfinite(aa).all(axis=1) & np.isfinite(bb) & np.isfinite(tt)
+        self.counters["rows_in"] += int(tt.size)
+        if not ok.all():
+            self.counters["rows_nonfinite"] += int((~ok).sum())
+            tt, aa, bb = tt[ok], aa[ok], bb[ok]
+        self._buf_t = np.concatenate([self._buf_t, tt])
+        self._buf_a = np.vstack([self._buf_a, aa])
+        self._buf_b = np.concatenate([self._buf_b, bb])
+        while self._buf_t.size >= self._need:
+            self._try_batch()
+
+    def _try_batch(self) -> None:
+        """Outlier treatment + excitation test on the buffer; accept it or buffer more."""
+        a, b, t = self._buf_a, self._buf_b, self._buf_t
+        self.counters["batches_tried"] += 1
+        reason = None
+        try:
+            res = outlier_treatment(
+                a, b, self._fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
+            )
+        except ValueError:
+            reason = "batches_degenerate"
+        else:
+            kept = int(res.mask.sum())
+            if kept < max(MIN_KEPT_FRACTION * a.shape[0], N_INPUTS + 2):
+                reason = "batches_outliers"
+            else:
+                ac, bc, tc = a[res.mask], b[res.mask], t[res.mask]
+                e = bc - ac @ res.x
+                mref = self._mass if self.updates else abs(float(res.x[MASS_INDEX]))
+                if self.updates == 0 and self.mass_prior_kg is not None:
+                    mref = self.mass_prior_kg
+                rel = relative_excitation(ac, e, mref, MASS_INDEX)
+                if not rel <= self.excitation_max:
+                    reason = "batches_no_excitation"
+        if reason is None:
+            self.counters["rows_outliers"] += int(a.shape[0] - kept)
+            self._clear_buffer()
+            self._accept(ac, bc, tc)
+            return
+        self.counters[reason] += 1
+        if self._buf_t.size + self.batch_rows <= self.max_rows:
+            self._need = self._buf_t.size + self.batch_rows
+        else:
+            drop = self.batch_rows
+            self.counters["rows_dropped"] += drop
+            self._buf_t = self._buf_t[drop:]
+            self._buf_a = self._buf_a[drop:]
+            self._buf_b = self._buf_b[drop:]
+            self._need = self._buf_t.size + self.batch_rows
+
+    def _clear_buffer(self) -> None:
+        self._buf_t = np.zeros(0)
+        self._buf_a = np.zeros((0, N_INPUTS))
+        self._buf_b = np.zeros(0)
+        self._need = self.batch_rows
+
+    def _feed(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
+        self.solver.update(a, b)
+        self.stats.add(a, b, t)
+        self.updates += 1
+        self.counters["batches_accepted"] += 1
+
+    def _innovation(self, a: np.ndarray, b: np.ndarray, x: np.ndarray) -> tuple[float, float]:
+        """Load-change innovation of a cleaned batch against the running solution ``x``.
+
+        The batch's residual ``e = b − A·x`` is regressed on ``[g·cos α, a_CAN]`` (the drag is
+        kept at the running value): the coefficient of ``a_CAN`` is the batch's mass offset
+        ``Δm``. Returns ``(Δm, z)`` with ``z = Δm / (√H'₂·σ̂)``, the white-noise standard score;
+        because rows are correlated its spread is calibrated on past batches (robust scale).
+        """
+        e = b - a @ x
+        a2 = a[:, :2]
+        coef, _, rank, _ = np.linalg.lstsq(a2, e, rcond=None)
+        k = a.shape[0]
+        if rank < 2 or k <= 3:
+            return 0.0, 0.0
+        r = e - a2 @ coef
+        sigma = math.sqrt(float(r @ r) / (k - 2))
+        try:
+            h2 = float(np.linalg.inv(a2.T @ a2)[1, 1])
+        except np.linalg.LinAlgError:
+            return 0.0, 0.0
+        w = math.sqrt(max(h2, 0.0)) * sigma
+        dm = float(coef[1])
+        if not (w > 0 and math.isfinite(w) and math.isfinite(dm)):
+            return 0.0, 0.0
+        return dm, dm / w
+
+    def _accept(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
+        """Load-change test, then the incremental update; refresh the published estimate."""
+        sol = self._solution()
+        if (
+            self.settings.load_change
+            and sol is not None
+            and self.updates >= max(self.settings.min_updates, 2)
+        ):
+            x = sol[0]
+            dm, z = self._innovation(a, b, x)
+            cand = False
+            if len(self._z_hist) >= LOAD_HISTORY_MIN:
+                scale = max(1.0, 1.482602218505602 * float(np.median(np.abs(self._z_hist))))
+                cand = abs(z) > LOAD_Z * scale and abs(dm) > LOAD_MIN_REL * abs(x[MASS_INDEX])
+            pend = self._pending
+            self._pending = None
+            if pend is not None:
+                if cand and math.copysign(1.0, dm) == pend["sign"]:
+                    self._load_restart(pend, a, b, t)
+                    return
+                self._feed(pend["a"], pend["b"], pend["t"])
+                self._push_z(pend["z"])
+            if cand:
+                self._pending = {"a": a, "b": b, "t": t, "z": z, "sign": math.copysign(1.0, dm)}
+                return
+            self._push_z(z)
+        self._feed(a, b, t)
+        self._refresh()
+
+    def _push_z(self, z: float) -> None:
+        self._z_hist.append(float(z))
+        if len(self._z_hist) > LOAD_HISTORY:
+            del self._z_hist[: len(self._z_hist) - LOAD_HISTORY]
+
+    def _load_restart(self, pend: dict[str, Any], a: np.ndarray, b: np.ndarray, t: np.ndarray):
+        """A confirmed jump: restart the solver on the two batches that showed it."""
+        self.counters["load_changes"] += 1
+        self._restart()
+        self._load_change = True
+        self._valid = False
+        self._feed(pend["a"], pend["b"], pend["t"])
+        self._feed(a, b, t)
+        self._refresh()
+
+    # -- output -------------------------------------------------------------------------------
+    def mass_std(self) -> float:
+        """Honest 1-σ mass std: the larger of batch-means sandwich and classical; inf if none."""
+        sol = self._solution()
+        if sol is None:
+            return math.inf
+        x, cov_classic, corr = sol
+        var = float(cov_classic[MASS_INDEX, MASS_INDEX]) if cov_classic is not None else math.inf
+        cov = self.stats.covariance(x, corr)
+        if cov is None:
+            return math.inf
+        var = max(var, float(cov[MASS_INDEX, MASS_INDEX]))
+        return math.sqrt(var) if var >= 0 and math.isfinite(var) else math.inf
+
+    def _refresh(self) -> None:
+        """Recompute mass, std and status after an accepted batch (state changes live here)."""
+        sol = self._solution()
+        if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
+            self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
+            return
+        m = float(sol[0][MASS_INDEX])
+        std = min(self.mass_std(), self._range_std())
+        if m < self.mass_min_kg or m > self.mass_max_kg:
+            self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)
+            self._std = std
+            self._status = Status.OUT_OF_RANGE
+            self._valid = False
+            return
+        rel = std / m
+        limit = self.settings.valid_rel_std * (VALID_HYSTERESIS if self._valid else 1.0)
+        self._valid = self.updates >= self.settings.min_updates and rel <= limit
+        if self._valid:
+            self._load_change = False
+            self._status = Status.VALID
+        elif self._load_change:
+            self._status = Status.LOAD_CHANGE
+        else:
+            self._status = Status.CONVERGING
+        self._mass = m
+        self._std = std
+
+    def estimate(self, t: float) -> Estimate:
+        """The current estimate stamped ``t``; never raises."""
+        return Estimate(
+            t=float(t),
+            mass_kg=float(self._mass),
+            mass_std_kg=float(self._std),
+            status=self._status,
+            updates=int(self.updates),
+        )
+
+    @property
+    def solution(self) -> np.ndarray | None:
+        """Current ``X = [m·f_r, m, c_x]`` or None."""
+        sol = self._solution()
+        return None if sol is None else sol[0].copy()
+
+    # -- state --------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON state (versioned): solver, covariance sums, buffer, load-change memory."""
+
+        def rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+            return {"t": t.tolist(), "A": a.tolist(), "B": b.tolist()}
+
+        pend = self._pending
+        return {
+            "type": "MassEstimator",
+            "version": STATE_VERSION,
+            "method": self.method,
+            "noise_std": list(self.noise_std),
+            "forgetting": self.settings.forgetting,
+            "batch_rows": self.batch_rows,
+            "solver": self.solver.to_dict(),
+            "stats": self.stats.to_dict(),
+            "buffer": rows(self._buf_a, self._buf_b, self._buf_t),
+            "need": self._need,
+            "updates": self.updates,
+            "z_hist": list(self._z_hist),
+            "pending": None
+            if pend is None
+            else {**rows(pend["a"], pend["b"], pend["t"]), "z": pend["z"], "sign": pend["sign"]},
+            "load_change": self._load_change,
+            "valid": self._valid,
+            "status": self._status.name,
+            "mass_kg": self._mass,
+            "mass_std_kg": self._std,
+            "counters": dict(self.counters),
+        }
+
+    @classmethod
+    def from_dict(
+        cls,
+        d: dict[str, Any],
+        settings: EstimatorSettings,
+        *,
+        mass_min_kg: float,
+        mass_max_kg: float,
+        noise_std: Sequence[float] | None = None,
+        mass_prior_kg: float | None = None,
+        rows_hz: float = 10.0,
+    ) -> MassEstimator:
+        """Restore :meth:`to_dict` state; ``ValueError`` if it does not fit these settings."""
+        obj = cls(
+            settings,
+            mass_min_kg=mass_min_kg,
+            mass_max_kg=mass_max_kg,
+            noise_std=noise_std,
+            mass_prior_kg=mass_prior_kg,
+            rows_hz=rows_hz,
+        )
+        if not isinstance(d, dict) or d.get("type") != "MassEstimator":
+            raise ValueError("not a MassEstimator state")
+        if d.get("version") != STATE_VERSION:
+            raise ValueError(f"estimator state version {d.get('version')!r} != {STATE_VERSION}")
+        if d.get("method") != cls.method:
+            raise ValueError(f"estimator state is for method {d.get('method')!r}, not {cls.method}")
+        try:
+            if [float(v) for v in d["noise_std"]] != list(obj.noise_std):
+                raise ValueError("estimator state was made with other noise_std")
+            if float(d["forgetting"]) != float(settings.forgetting):
+                raise ValueError("estimator state was made with another forgetting factor")
+            if int(d["batch_rows"]) != obj.batch_rows:
+                raise ValueError("estimator state was made with another batch length")
+            obj.solver = obj._solver_from_dict(d["solver"])
+            obj.stats = ScoreStats.from_dict(d["stats"])
+            buf = d["buffer"]
+            obj._buf_t = np.array(buf["t"], dtype=float).reshape(-1)
+            obj._buf_a = np.array(buf["A"], dtype=float).reshape(-1, N_INPUTS)
+            obj._buf_b = np.array(buf["B"], dtype=float).reshape(-1)
+            obj._need = int(d["need"])
+            obj.updates = int(d["updates"])
+            obj._z_hist = [float(z) for z in d["z_hist"]]
+            p = d["pending"]
+            obj._pending = (
+                None
+                if p is None
+                else {
+                    "t": np.array(p["t"], dtype=float).reshape(-1),
+                    "a": np.array(p["A"], dtype=float).reshape(-1, N_INPUTS),
+                    "b": np.array(p["B"], dtype=float).reshape(-1),
+                    "z": float(p["z"]),
+                    "sign": float(p["sign"]),
+                }
+            )
+            obj._load_change = bool(d["load_change"])
+            obj._valid = bool(d["valid"])
+            obj._status = Status[d["status"]]
+            obj._mass = float(d["mass_kg"])
+            obj._std = float(d["mass_std_kg"])
+            obj.counters.update({k: int(v) for k, v in d["counters"].items()})
+        except (KeyError, TypeError, IndexError) as e:
+            raise ValueError(f"incomplete estimator state: {e!r}") from None
+        if obj._status in (Status.STALE, Status.FAULT):
+            obj._status = Status.CONVERGING
+        return obj
+
+    def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
+        s = IncrementalTLS.from_dict(d)
+        if s.forgetting != self.settings.forgetting or s.cols.exact != EXACT_COLUMNS:
+            raise ValueError("solver state does not match the settings")
+        return s
+
+
+class RlsMassEstimator(MassEstimator):
+    """The baseline: the same pipeline (buffer, outlier band, excitation, load change, sandwich
+    covariance) with ordinary least squares — batch LS for the outlier fits and recursive LS with
+    forgetting (:class:`canmass.core.rls.RecursiveLS`) as the solver. ``noise_std`` is accepted
+    for interface compatibility and ignored (LS is scale invariant and assumes exact inputs)."""
+
+    method = "rls"
+
+    def _new_solver(self) -> IncrementalTLS | RecursiveLS:
+        return RecursiveLS(N_INPUTS, self.settings.forgetting)
+
+    def _fit(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _ls_fit(a, b)
+
+    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        solver = self.solver
+        x = solver.solution
+        cov = solver.covariance
+        if x is None or cov is None:
+            return None
+        return x, cov, np.zeros((N_INPUTS, N_INPUTS))
+
+    def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
+        s = RecursiveLS.from_dict(d)
+        if s.forgetting != self.settings.forgetting:
+            raise ValueError("solver state does not match the settings")
+        return s
+
+
+# --------------------------------------------------------------------------------------------
+# construction from a config
+
+
+def _filter_noise_gain(cfg: Config) -> float:
+    """√Σh² of the configured Butterworth low-pass (white-noise std gain)."""
+    from scipy import signal
+
+    f = cfg.filter
+    sos = signal.butter(f.order, f.cutoff_hz, fs=cfg.rate_hz, output="sos")
+    x = np.zeros(4096)
+    x[0] = 1.0
+    h = signal.sosfilt(sos, x)
+    return float(np.sqrt(np.sum(h * h)))
+
+
+def default_noise_std(cfg: Config) -> tuple[float, float, float, float]:
+    """Approximate *filtered* noise stds of the columns of ``[A B]`` from a config.
+
+    Raw stds (``cfg.noise``) times the filter's noise gain ``√Σh²``; the drag column
+    ``ρ/2·A_f·v²`` uses ``ρ/2·A_f·2·v·σ_v`` at a typical 20 m/s; ``B`` uses the force model's
+    sensitivity to its torque signal at a middle gear / typical operating point. Only the ratios
+    matter to TLS; the pipeline should pass the exact values it knows when it can.
+    """
+    gain = _filter_noise_gain(cfg)
+    veh = cfg.vehicle
+    env = cfg.environment
+    rho = env.air_pressure_pa / (R_DRY_AIR * env.air_temperature_k)
+    v_typ = 20.0
+    s_a = cfg.noise("acceleration")
+    s_v = cfg.noise("vehicle_speed")
+    s_drag = 0.5 * rho * veh.frontal_area_m2 * 2.0 * v_typ * s_v
+    eta = veh.drivetrain_efficiency
+    if cfg.force_model == "clutch_torque":
+        ratios = sorted(veh.gear_ratios) or [1.0]
+        i_mid = ratios[len(ratios) // 2]
+        s_f = cfg.noise("clutch_torque") * i_mid * veh.final_drive_ratio * eta / veh.wheel_radius_m
+    elif cfg.force_model == "engine_power":
+        omega_typ = 2000.0 * 2.0 * math.pi / 60.0
+        s_f = eta * cfg.noise("engine_torque") * omega_typ / v_typ
+    else:
+        s_f = cfg.noise("motor_torque") * veh.final_drive_ratio * eta / veh.wheel_radius_m
+    # dv/dt noise through m_rot is small next to the torque noise and is not modelled here
+    vals = (0.0, s_a * gain, s_drag * gain, s_f * gain)
+    fallback = DEFAULT_NOISE_STD
+    return tuple(v if v > 0 or i == 0 else fallback[i] for i, v in enumerate(vals))  # type: ignore[return-value]
+
+
+def make_estimator(
+    cfg: Config, noise_std: Sequence[float] | None = None, method: str | None = None
+) -> MassEstimator | RlsMassEstimator:
+    """Build the estimator named by ``method`` (or ``cfg.estimator.method``): ``tls`` or ``rls``.
+
+    ``noise_std``: filtered noise std per column of ``[A B]``; None derives it from the config
+    (:func:`default_noise_std`). Raises ``ValueError`` for an unknown method.
+    """
+    name = (method or cfg.estimator.method).lower()
+    classes: dict[str, type[MassEstimator]] = {"tls": MassEstimator, "rls": RlsMassEstimator}
+    if name not in classes:
+        raise ValueError(f"unknown estimator method {name!r}; choose tls or rls")
+    std = tuple(noise_std) if noise_std is not None else default_noise_std(cfg)
+    return classes[name](
+        cfg.estimator,
+        mass_min_kg=cfg.vehicle.mass_min_kg,
+        mass_max_kg=cfg.vehicle.mass_max_kg,
+        noise_std=std,
+        mass_prior_kg=cfg.vehicle.mass_prior_kg,
+        rows_hz=cfg.rows_hz,
+    )
