@@ -121,6 +121,8 @@ def test_restart_publishes_the_restored_status_at_once(rig) -> None:
     first = r2.published()
     assert len(first) == 1 and first[0]["status"] == "VALID"
     assert first[0]["mass_kg"] == pytest.approx(r.pipeline.mass, abs=0.5)
+    r2.run(2.0)  # but no input frame arrives: after the input timeout it is not fresh any more
+    assert [f["status"] for f in r2.published()] == ["STALE", "STALE"]
 
 
 def test_stale_temporaries_are_removed_on_restore(rig, tmp_path: Path) -> None:

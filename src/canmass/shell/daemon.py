@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from canmass import __version__
-from canmass.config import Config
+from canmass.config import DEFAULT_TIMEOUT_S, FORCE_MODELS, Config
 from canmass.core.types import Estimate, FrameLike, Status
 from canmass.shell import state as state_io
 from canmass.shell.bus import Fault, ManagedBus, classify, describe
@@ -119,6 +119,10 @@ class Daemon:
         self._last_rx_ts: float | None = None
         self._last_rx_mono = 0.0
         self._recv_pause_until = 0.0
+        self._started_mono = 0.0
+        self._input_timeout_s = max(
+            [cfg.timeout_s(r) for r in FORCE_MODELS[cfg.force_model]] or [DEFAULT_TIMEOUT_S]
+        )
         self._next_publish = 0.0
         self._publish_t0 = 0.0
         self._publish_k = 0
@@ -202,6 +206,7 @@ class Daemon:
         if self.opts.jsonl_path is not None:
             self._jsonl = open(self.opts.jsonl_path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
         now = self.clock()
+        self._started_mono = now
         self._next_publish = self._publish_t0 = now
         self._publish_k = 0
         self._rate_mark = (now, 0)
@@ -371,6 +376,12 @@ class Daemon:
                 Status.FAULT,
                 held.updates if held else 0,
             )
+        if (
+            self._last_rx_ts is None
+            and mono - self._started_mono > self._input_timeout_s
+            and est.status in (Status.VALID, Status.CONVERGING, Status.LOAD_CHANGE)
+        ):  # a restored estimate, but no input frame since the start: it is not fresh
+            est = dataclasses.replace(est, status=Status.STALE)
         if self.fault is not None and est.status is not Status.FAULT:
             est = dataclasses.replace(est, status=Status.FAULT)
         return est
