@@ -291,13 +291,19 @@ class Pipeline:
         if not isinstance(d, dict) or d.get("version") != STATE_VERSION or "estimator" not in d:
             raise ValueError("pipeline state: unknown version or layout")
         est_cls = type(self.estimator)
-        loader = getattr(self.estimator, "load_dict", None)
-        if callable(loader):
-            loader(d["estimator"])
-            return
-        from canmass.core.estimator import estimator_from_dict
-
-        self.estimator = estimator_from_dict(self.cfg, d["estimator"], self.noise_std, est_cls)
+        from_dict = getattr(est_cls, "from_dict", None)
+        if not callable(from_dict):
+            raise ValueError(f"{est_cls.__name__} cannot restore a state")
+        veh = self.cfg.vehicle
+        self.estimator = from_dict(
+            d["estimator"],
+            self.cfg.estimator,
+            mass_min_kg=veh.mass_min_kg,
+            mass_max_kg=veh.mass_max_kg,
+            noise_std=self.noise_std,
+            mass_prior_kg=veh.mass_prior_kg,
+            rows_hz=self.cfg.rows_hz,
+        )
 
     def message_stats(self) -> dict[str, dict[str, float]]:
         """Per configured message: frames seen, short/out-of-range/failed counts, rate (Hz)."""
