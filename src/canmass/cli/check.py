@@ -1,0 +1,313 @@
+"""``canmass check``: validate a vehicle config and its DBC together, optionally against a log.
+
+Every role's message and signal must exist in the DBC, its unit must be known and of the role's
+dimension, the force model's roles must be present, vehicle values plausible, and the output
+message must carry Mass, MassStd, Status and Counter. Errors print as ``FILE:KEY: reason`` and
+exit 2; warnings are printed and do not fail. With a LOG: per role, the frames found, their rate,
+the frames that fail to decode and the range of the SI values (a wrong unit or sign shows here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: Plausible SI ranges per role (beyond them a unit or scale is probably wrong).
+PLAUSIBLE: dict[str, tuple[float, float]] = {
+    "vehicle_speed": (-20.0, 110.0),
+    "wheel_speed_fl": (-20.0, 110.0),
+    "wheel_speed_fr": (-20.0, 110.0),
+    "wheel_speed_rl": (-20.0, 110.0),
+    "wheel_speed_rr": (-20.0, 110.0),
+    "acceleration": (-30.0, 30.0),
+    "engine_speed": (-100.0, 1600.0),
+    "clutch_torque": (-3000.0, 10000.0),
+    "engine_torque": (-1000.0, 3000.0),
+    "motor_torque": (-5000.0, 5000.0),
+    "gear": (0.0, 20.0),
+    "ambient_temperature": (220.0, 340.0),
+    "ambient_pressure": (50_000.0, 120_000.0),
+}
+CHUNK = 20_000
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "check",
+        help="validate a config and its DBC (and optionally a log against them)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", metavar="CFG", help="vehicle YAML (default: the bundled one)")
+    p.add_argument("log", metavar="LOG", nargs="?", help="a CAN log to check against the config")
+    p.set_defaults(func=main)
+
+
+def vehicle_problems(cfg: Any) -> list[Any]:
+    """Plausibility of vehicle values beyond the schema's ranges (warnings)."""
+    from canmass.config import Problem
+    from canmass.core import filter as lowpass
+
+    file = cfg.path
+    veh = cfg.vehicle
+    out: list[Problem] = []
+
+    def warn(key: str, reason: str) -> None:
+        out.append(Problem(file, key, reason, "warning"))
+
+    r = veh.gear_ratios
+    if len(r) > 1 and any(b >= a for a, b in itertools.pairwise(r)):
+        warn("vehicle.gear_ratios", "should decrease from first to top gear")
+    if veh.gear_inertia_kgm2 and cfg.force_model == "clutch_torque":
+        total = [g * veh.final_drive_ratio for g in r]
+        if total and (max(total) > 30 or min(total) < 1.0):
+            warn("vehicle.gear_ratios", "overall ratios (gear x final) outside 1..30")
+    if veh.mass_max_kg / veh.mass_min_kg > 6:
+        warn("vehicle.mass_max_kg", "mass_min_kg..mass_max_kg spans more than a factor 6")
+    area_per_t = veh.frontal_area_m2 / (veh.mass_min_kg / 1000)
+    if area_per_t > 3.0:
+        warn("vehicle.frontal_area_m2", f"{veh.frontal_area_m2:g} m^2 is large for the masses")
+    sos = lowpass.design(cfg.filter, cfg.rate_hz)
+    att = lowpass.attenuation_db(
+        sos, min(cfg.filter.stopband_hz, cfg.rate_hz / 2 * 0.999), cfg.rate_hz
+    )
+    if att < 40.0:
+        warn(
+            "filter.stopband_hz",
+            f"the order-{cfg.filter.order} Butterworth at {cfg.filter.cutoff_hz:g} Hz attenuates "
+            f"only {att:.0f} dB at {cfg.filter.stopband_hz:g} Hz",
+        )
+    if cfg.gate.dilate_s < 1.0 / cfg.filter.cutoff_hz:
+        warn(
+            "gate.dilate_s",
+            f"{cfg.gate.dilate_s:g} s is shorter than the filter's settling "
+            f"(~{1 / cfg.filter.cutoff_hz:g} s)",
+        )
+    return out
+
+
+def timeout_problems(cfg: Any, plan: Any) -> list[Any]:
+    """A role whose timeout is shorter than ~2 cycles of its message would be stale often."""
+    from canmass.config import Problem
+
+    out = []
+    for (role, _i), (fid, _) in sorted(plan.sources.items()):
+        mp = plan.messages[fid]
+        cyc = mp.cycle_time_s
+        if cyc and cfg.timeout_s(role) < 1.5 * cyc:
+            key = f"timeouts_s.{role}"
+            out.append(
+                Problem(
+                    cfg.path,
+                    key,
+                    f"{cfg.timeout_s(role):g} s is shorter than 1.5 cycles of {mp.name} "
+                    f"({cyc:g} s): the role would be stale between frames",
+                    "warning",
+                )
+            )
+    return out
+
+
+@dataclass
+class RoleStats:
+    role: str
+    source: int
+    message: str
+    signal: str
+    frame_id: int
+    frames: int = 0
+    short: int = 0
+    out_of_range: int = 0
+    lo: float = math.inf
+    hi: float = -math.inf
+    first: float = math.inf
+    last: float = -math.inf
+    ts: list[np.ndarray] = field(default_factory=list)
+    vals: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def rate_hz(self) -> float:
+        span = self.last - self.first
+        return (self.frames - 1) / span if self.frames > 1 and span > 0 else 0.0
+
+
+def scan_log(path: str, plan: Any) -> tuple[Any, dict[tuple[str, int], RoleStats], int]:
+    """Decode the configured messages of a log in chunks; per source statistics."""
+    from canmass.core.decode import decode_block
+    from canmass.shell.logs import TolerantLog
+
+    log = TolerantLog(path)
+    stats: dict[tuple[str, int], RoleStats] = {}
+    for key, (fid, j) in plan.sources.items():
+        mp = plan.messages[fid]
+        c = mp.codecs[j]
+        stats[key] = RoleStats(key[0], key[1], mp.name, c.signal, fid)
+    pend: dict[int, tuple[list[float], list[Any]]] = {fid: ([], []) for fid in plan.messages}
+    unknown = 0
+    n = 0
+
+    def flush() -> None:
+        for fid, (ts, data) in pend.items():
+            if not ts:
+                continue
+            mp = plan.messages[fid]
+            blk = decode_block(mp, ts, data)
+            for j, codec in enumerate(mp.codecs):
+                st = stats[codec.key]
+                st.frames += len(ts)
+                st.short += blk.short
+                ok = blk.ok[:, j]
+                st.out_of_range += int(np.count_nonzero(~ok & np.isfinite(blk.values[:, j])))
+                st.first = min(st.first, ts[0])
+                st.last = max(st.last, ts[-1])
+                if ok.any():
+                    v = blk.values[ok, j]
+                    st.lo = min(st.lo, float(v.min()))
+                    st.hi = max(st.hi, float(v.max()))
+                    if sum(len(a) for a in st.ts) < 200_000:
+                        st.ts.append(blk.ts[ok])
+                        st.vals.append(v)
+            ts.clear()
+            data.clear()
+
+    for msg in log:
+        n += 1
+        slot = pend.get(msg.arbitration_id)
+        if slot is None or msg.is_error_frame or msg.is_remote_frame:
+            unknown += 1
+            continue
+        slot[0].append(msg.timestamp)
+        slot[1].append(msg.data)
+        if n % CHUNK == 0:
+            flush()
+    flush()
+    return log, stats, unknown
+
+
+def sign_check(stats: dict[tuple[str, int], RoleStats]) -> float | None:
+    """Correlation of the accelerometer with dv/dt (both smoothed over ~1 s); None if unknown."""
+    acc, v = stats.get(("acceleration", 0)), stats.get(("vehicle_speed", 0))
+    if acc is None or v is None or not acc.ts or not v.ts:
+        return None
+    ta, va = np.concatenate(acc.ts), np.concatenate(acc.vals)
+    tv, vv = np.concatenate(v.ts), np.concatenate(v.vals)
+    t0, t1 = max(ta[0], tv[0]), min(ta[-1], tv[-1])
+    if t1 - t0 < 10:
+        return None
+    grid = np.arange(t0, t1, 0.1)
+    a = np.interp(grid, ta, va)
+    s = np.interp(grid, tv, vv)
+    k = np.ones(10) / 10
+    a = np.convolve(a, k, "same")
+    dv = np.gradient(np.convolve(s, k, "same"), 0.1)
+    a, dv = a[10:-10], dv[10:-10]
+    if np.std(a) == 0 or np.std(dv) == 0:
+        return None
+    return float(np.corrcoef(a, dv)[0, 1])
+
+
+def main(args: argparse.Namespace) -> int:
+    from canmass.config import ConfigError, Problem, load_config
+    from canmass.core.decode import bind
+    from canmass.core.pipeline import used_roles
+    from canmass.dbc import DbcError, load_dbc
+    from canmass.shell.logs import LogError
+
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as e:
+        for pr in e.problems:
+            print(pr, file=sys.stderr if pr.severity == "error" else sys.stdout)
+        return 2
+    try:
+        loaded = load_dbc(cfg.dbc)
+    except DbcError as e:
+        print(f"{cfg.path}:dbc: {e}", file=sys.stderr)
+        return 2
+    plan, problems = bind(cfg, loaded.db)
+    problems = [*cfg.warnings, *problems]
+    for w in loaded.warnings:  # already "FILE:LINE: ..." of the DBC
+        print(w)
+    problems.extend(vehicle_problems(cfg))
+    problems.extend(timeout_problems(cfg, plan))
+    errors = [p for p in problems if p.severity == "error"]
+    for p in problems:
+        if p.severity != "error":
+            print(p)
+    for p in errors:
+        print(p, file=sys.stderr)
+    if errors:
+        return 2
+    roles = used_roles(cfg)
+    print(
+        f"{cfg.path}: OK with {loaded.path} — force model {cfg.force_model}, "
+        f"{len(plan.sources)} sources bound, inputs "
+        + ", ".join(f"0x{i:X}" for i in sorted(plan.ids))
+    )
+    if not args.log:
+        return 0
+
+    try:
+        log, stats, unknown = scan_log(args.log, plan)
+    except LogError as e:
+        print(f"canmass check: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"{args.log}: {log.stats.frames} frames, {unknown} not configured"
+        + (f", {log.stats.malformed} malformed lines skipped" if log.stats.malformed else "")
+        + (", log truncated" if log.stats.truncated else "")
+    )
+    for ex in log.stats.examples[:3]:
+        print(f"  skipped {ex}")
+    head = f"  {'role':<22}{'message.signal':<34}{'frames':>8}{'rate Hz':>9}{'bad':>6}  SI range"
+    print(head)
+    log_errors: list[str] = []
+    for key in sorted(stats):
+        st = stats[key]
+        role = st.role + (f"[{st.source}]" if len(cfg.signals[st.role]) > 1 else "")
+        bad = st.short + st.out_of_range
+        rng = f"{st.lo:.4g} .. {st.hi:.4g}" if st.lo <= st.hi else "-"
+        print(
+            f"  {role:<22}{st.message + '.' + st.signal:<34}{st.frames:>8}"
+            f"{st.rate_hz:>9.1f}{bad:>6}  {rng}"
+        )
+        used = st.role in roles
+        if st.frames == 0:
+            msg = f"{args.log}: {role}: no frames of {st.message} (0x{st.frame_id:X})"
+            if used:
+                log_errors.append(msg)
+            else:
+                print(f"warning: {msg} (role not used by the chain)")
+            continue
+        if st.short:
+            print(f"warning: {role}: {st.short} frames too short for {st.signal}")
+        if st.out_of_range:
+            print(f"warning: {role}: {st.out_of_range} values outside the DBC range (skipped)")
+        lim = PLAUSIBLE.get(st.role)
+        if lim and st.lo <= st.hi and (st.lo < lim[0] or st.hi > lim[1]):
+            print(
+                f"warning: {role}: values {st.lo:.4g}..{st.hi:.4g} (SI) outside the plausible "
+                f"{lim[0]:g}..{lim[1]:g}: check unit/scale"
+            )
+        if used and st.rate_hz > 0 and cfg.timeout_s(st.role) < 1.5 / st.rate_hz:
+            print(
+                f"warning: {role}: arrives at {st.rate_hz:.1f} Hz; its timeout "
+                f"{cfg.timeout_s(st.role):g} s makes it stale between frames"
+            )
+    corr = sign_check(stats)
+    if corr is not None:
+        print(f"  acceleration vs d(vehicle_speed)/dt: correlation {corr:+.2f}")
+        if corr < -0.3:
+            print("warning: acceleration falls when the car speeds up: wrong sign? (scale: -1)")
+    if sum(st.frames for st in stats.values()) == 0:
+        print(f"{args.log}: no frame of any configured message", file=sys.stderr)
+        return 2
+    for e in log_errors:
+        print(e, file=sys.stderr)
+    return 2 if log_errors else 0
