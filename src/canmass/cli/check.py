@@ -213,7 +213,7 @@ def sign_check(stats: dict[tuple[str, int], RoleStats]) -> float | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from canmass.config import ConfigError, Problem, load_config
+    from canmass.config import ConfigError, load_config
     from canmass.core.decode import bind
     from canmass.core.pipeline import used_roles
     from canmass.dbc import DbcError, load_dbc
