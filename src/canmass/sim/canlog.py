@@ -1,0 +1,380 @@
+"""Sensors and CAN: sample a ``Drive`` like ECUs do and encode it with the config's DBC.
+
+Every message that carries a configured role is sent at its DBC cycle time (``GenMsgCycleTime``;
+when a DBC has none: 10 ms, 20 ms for brake-only messages, 100 ms for ambient-only messages) with
+a random phase, a few ppm of clock drift, transmission jitter (0–0.3 ms, now and then up to 2 ms of
+bus arbitration) and rare lost frames. A frame carries the values its ECU sampled a moment
+(0.5–2 ms) before sending, plus white sensor noise (``cfg.noise(role)`` × the noise scale).
+
+Role values are SI; each source's ``scale``/``offset``/``unit`` (or the DBC signal's unit) is
+inverted to get the DBC physical value, which is then clipped to the signal's range and quantised
+to its raw integer exactly as cantools would encode it. Unconfigured signals carry their DBC
+initial value (else the raw value of 0, or of the minimum when 0 is out of range); signals whose
+name says they are a counter (``counter``, ``alive``, ``rolling``) count up modulo their range.
+Checksums are not computed.
+
+Encoding is vectorised: the bit position of every raw bit of every signal is found once by
+encoding single bits with cantools, so byte order and start-bit conventions are cantools' own.
+Multiplexed messages and float signals fall back to cantools frame by frame.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools.database
+import numpy as np
+
+from canmass import units
+from canmass.config import Config
+from canmass.sim.physics import DT, Drive
+
+#: Roles whose value is a state (flag, gear): no unit conversion (as in the decoder's contract).
+UNITLESS_ROLES = frozenset({"brake", "gear"})
+_SPEED_ROLES = frozenset(
+    {"vehicle_speed", "wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr"}
+)
+_COUNTER_RE = re.compile(r"counter|alive|rolling", re.IGNORECASE)
+#: Cycle time guesses when a DBC has no ``GenMsgCycleTime`` for a message, s.
+DEFAULT_CYCLE_S = {"fast": 0.010, "brake": 0.020, "ambient": 0.100}
+LOSS_PROBABILITY = 0.002
+T0 = 1_700_000_000.0  #: log timestamp of simulation time 0 (an epoch time like real candump logs)
+
+
+@dataclass
+class Frames:
+    """CAN frames in timestamp order (columns), as written to the log."""
+
+    timestamp: np.ndarray
+    arbitration_id: np.ndarray
+    extended: np.ndarray
+    data: list[bytes]
+    channel: str = "can0"
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __iter__(self) -> Iterator[SimFrame]:
+        ch = self.channel
+        for t, i, e, d in zip(
+            self.timestamp.tolist(),
+            self.arbitration_id.tolist(),
+            self.extended.tolist(),
+            self.data,
+            strict=True,
+        ):
+            yield SimFrame(t, i, d, e, ch)
+
+    def can_messages(self) -> Iterator:
+        """The frames as ``can.Message`` objects (slower; for ``can.Logger`` and buses)."""
+        import can
+
+        for f in self:
+            yield can.Message(
+                timestamp=f.timestamp,
+                arbitration_id=f.arbitration_id,
+                is_extended_id=f.is_extended_id,
+                data=f.data,
+                channel=f.channel,
+                is_rx=True,
+            )
+
+
+class SimFrame:
+    """A light frame with the attributes of ``can.Message`` the core reads (``FrameLike``)."""
+
+    __slots__ = ("arbitration_id", "channel", "data", "dlc", "is_extended_id", "timestamp")
+    is_remote_frame = False
+    is_error_frame = False
+    is_fd = False
+    is_rx = True
+
+    def __init__(self, t: float, arb: int, data: bytes, ext: bool, channel: str) -> None:
+        self.timestamp = t
+        self.arbitration_id = arb
+        self.data = data
+        self.dlc = len(data)
+        self.is_extended_id = ext
+        self.channel = channel
+
+    def __repr__(self) -> str:
+        return f"SimFrame({self.timestamp:.6f}, 0x{self.arbitration_id:X}, {self.data.hex()})"
+
+
+# --------------------------------------------------------------------------------------------
+# values per role
+
+
+def role_values(drive: Drive, role: str) -> np.ndarray:
+    """The true SI value of ``role`` at 1 kHz (before sensor noise)."""
+    if role.startswith("wheel_speed"):
+        return drive.wheel[role]
+    table = {
+        "clutch_torque": drive.clutch_torque,
+        "engine_torque": drive.engine_torque,
+        "engine_speed": drive.engine_speed,
+        "motor_torque": drive.motor_torque,
+        "vehicle_speed": drive.v,
+        "acceleration": drive.a_can,
+        "gear": drive.gear.astype(float),
+        "brake": drive.brake.astype(float),
+        "ambient_temperature": drive.temperature_k,
+        "ambient_pressure": drive.pressure_pa,
+    }
+    return table[role]
+
+
+def si_to_dbc(
+    cfg_unit: str | None, sig: cantools.database.Signal, role: str, scale: float, offset: float
+) -> tuple[float, float]:
+    """(gain, bias) with ``dbc_physical = si * gain + bias``: the inverse of the role mapping.
+
+    The config maps ``si = (dbc * scale + offset) * factor + shift``.
+    """
+    if role in UNITLESS_ROLES:
+        factor, shift = 1.0, 0.0
+    else:
+        conv = units.conversion(cfg_unit if cfg_unit is not None else (sig.unit or ""))
+        factor, shift = conv.factor, conv.shift
+    gain = 1.0 / (factor * scale)
+    bias = (-shift / factor - offset) / scale
+    return gain, bias
+
+
+# --------------------------------------------------------------------------------------------
+# vectorised encoding
+
+
+class MessageEncoder:
+    """Encodes columns of raw signal values into frame bytes for one DBC message."""
+
+    def __init__(self, msg: cantools.database.Message) -> None:
+        self.msg = msg
+        self.length = int(msg.length)
+        self.fast = not msg.is_multiplexed() and not any(s.is_float for s in msg.signals)
+        self.bits: dict[str, list[tuple[int, int]]] = {}
+        if self.fast:
+            zeros = {s.name: 0 for s in msg.signals}
+            for sig in msg.signals:
+                positions = []
+                for k in range(sig.length):
+                    val = -(1 << k) if (sig.is_signed and k == sig.length - 1) else (1 << k)
+                    data = msg.encode({**zeros, sig.name: val}, scaling=False, strict=False)
+                    word = int.from_bytes(data, "little")  # -(1<<k): the sign bit alone
+                    if word == 0 or word & (word - 1):
+                        self.fast = False
+                        break
+                    pos = word.bit_length() - 1
+                    positions.append((pos // 8, pos % 8))
+                if not self.fast:
+                    break
+                self.bits[sig.name] = positions
+
+    def encode(self, raw: dict[str, np.ndarray], n: int) -> np.ndarray:
+        """``raw``: signal name → integer column (every signal of the message). (n, length) u8."""
+        if not self.fast:
+            out = np.zeros((n, self.length), dtype=np.uint8)
+            cols = {k: v.tolist() for k, v in raw.items()}
+            names = list(cols)
+            for i in range(n):
+                data = self.msg.encode(
+                    {k: cols[k][i] for k in names}, scaling=False, strict=False, padding=False
+                )
+                out[i, : len(data)] = np.frombuffer(data, dtype=np.uint8)
+            return out
+        out = np.zeros((n, self.length), dtype=np.uint8)
+        for sig in self.msg.signals:
+            col = raw[sig.name].astype(np.int64) & ((1 << sig.length) - 1)
+            for k, (byte, bit) in enumerate(self.bits[sig.name]):
+                out[:, byte] |= (((col >> k) & 1) << bit).astype(np.uint8)
+        return out
+
+
+def _raw_limits(sig: cantools.database.Signal) -> tuple[int, int]:
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
+
+
+def physical_range(sig: cantools.database.Signal) -> tuple[float, float]:
+    """The DBC range to respect: none when absent, ``[0|0]``, or beyond what the field holds."""
+    lo = -math.inf if sig.minimum is None else float(sig.minimum)
+    hi = math.inf if sig.maximum is None else float(sig.maximum)
+    if lo == hi == 0.0:
+        return -math.inf, math.inf
+    rlo, rhi = _raw_limits(sig)
+    a, b = rlo * sig.scale + sig.offset, rhi * sig.scale + sig.offset
+    tol = abs(sig.scale) * 1.0001
+    if lo < min(a, b) - tol or hi > max(a, b) + tol:
+        return -math.inf, math.inf  # a raw range written as physical one: not physical
+    return lo, hi
+
+
+def physical_to_raw(sig: cantools.database.Signal, phys: np.ndarray) -> np.ndarray:
+    """Clip to the DBC range and quantise like cantools (``round((x - offset) / scale)``)."""
+    x = np.asarray(phys, dtype=float)
+    lo, hi = physical_range(sig)
+    x = np.clip(x, lo, hi)
+    raw = np.rint((x - sig.offset) / sig.scale)
+    rlo, rhi = _raw_limits(sig)
+    return np.clip(np.nan_to_num(raw, nan=0.0), rlo, rhi).astype(np.int64)
+
+
+def _fill_raw(sig: cantools.database.Signal) -> int:
+    if sig.raw_initial is not None:
+        return int(sig.raw_initial)
+    lo = sig.minimum if sig.minimum is not None else -math.inf
+    hi = sig.maximum if sig.maximum is not None else math.inf
+    phys = 0.0 if lo <= 0.0 <= hi else lo
+    r = round((phys - sig.offset) / sig.scale)
+    rlo, rhi = _raw_limits(sig)
+    return int(min(rhi, max(rlo, r)))
+
+
+def cycle_time_s(msg: cantools.database.Message, roles: set[str]) -> float:
+    """The message's DBC cycle time, or the documented guess from the roles it carries."""
+    if msg.cycle_time:
+        return float(msg.cycle_time) / 1000.0
+    if roles and roles <= {"ambient_temperature", "ambient_pressure"}:
+        return DEFAULT_CYCLE_S["ambient"]
+    if roles and roles <= {"brake"}:
+        return DEFAULT_CYCLE_S["brake"]
+    return DEFAULT_CYCLE_S["fast"]
+
+
+def frame_times(
+    rng: np.random.Generator, period: float, duration: float, loss: float = LOSS_PROBABILITY
+) -> np.ndarray:
+    """Send times of one periodic message: phase, clock drift, jitter, lost frames."""
+    phase = float(rng.uniform(0.0, period))
+    drift = float(rng.normal(0.0, 30e-6))
+    n = int((duration - phase) / (period * (1 + drift))) + 1
+    k = np.arange(max(n, 0))
+    jitter = rng.uniform(0.0, 3e-4, size=len(k))
+    busy = rng.random(len(k)) < 0.02
+    jitter[busy] += rng.uniform(0.0, min(2e-3, 0.4 * period), size=int(busy.sum()))
+    t = phase + k * period * (1 + drift) + jitter
+    keep = (t < duration) & (rng.random(len(k)) >= loss)
+    return t[keep]
+
+
+def encode_drive(
+    cfg: Config,
+    db: cantools.database.Database,
+    drive: Drive,
+    *,
+    seed: int = 0,
+    noise_scale: float = 1.0,
+    t0: float = T0,
+    loss: float = LOSS_PROBABILITY,
+    channel: str = "can0",
+) -> tuple[Frames, dict[str, float]]:
+    """Sample and encode ``drive`` into CAN frames; returns them and each message's period."""
+    rng = np.random.default_rng([seed, 0xCA2])
+    duration = float(len(drive.t)) * DT
+    by_name = {m.name: m for m in db.messages}
+    per_msg: dict[str, list[tuple[str, object]]] = {}
+    for role, sources in cfg.signals.items():
+        for src in sources:
+            if src.message not in by_name:
+                raise KeyError(f"signals.{role}.message: no message {src.message!r} in DBC")
+            per_msg.setdefault(src.message, []).append((role, src))
+    times_all, ids_all, ext_all, data_all = [], [], [], []
+    periods: dict[str, float] = {}
+    cache: dict[str, np.ndarray] = {}
+    for name in sorted(per_msg, key=lambda nm: by_name[nm].frame_id):
+        msg = by_name[name]
+        configured = per_msg[name]
+        roles = {r for r, _ in configured}
+        period = cycle_time_s(msg, roles)
+        periods[name] = period
+        t = frame_times(rng, period, duration, loss)
+        latency = float(rng.uniform(5e-4, 2e-3))
+        j = np.clip(((t - latency) / DT).astype(np.int64), 0, len(drive.t) - 1)
+        n = len(t)
+        raw: dict[str, np.ndarray] = {}
+        for sig in msg.signals:
+            raw[sig.name] = np.full(n, _fill_raw(sig), dtype=np.int64)
+            if _COUNTER_RE.search(sig.name) and not sig.is_signed:
+                top = _raw_limits(sig)[1]
+                if sig.maximum is not None:
+                    top = min(top, max(0, round((sig.maximum - sig.offset) / sig.scale)))
+                raw[sig.name] = np.arange(n, dtype=np.int64) % (top + 1)
+        for role, src in configured:
+            try:
+                sig = msg.get_signal_by_name(src.signal)  # type: ignore[attr-defined]
+            except KeyError:
+                raise KeyError(
+                    f"signals.{role}.signal: no signal {src.signal!r} in {name}"  # type: ignore[attr-defined]
+                ) from None
+            if role not in cache:
+                cache[role] = role_values(drive, role)
+            si = cache[role][j]
+            std = cfg.noise(role) * noise_scale
+            if std > 0 and role not in UNITLESS_ROLES:
+                noisy = si + rng.normal(0.0, std, size=n)
+                # speed sensors read exactly zero at standstill
+                si = np.where(si == 0.0, 0.0, noisy) if role in _SPEED_ROLES else noisy
+            gain, bias = si_to_dbc(src.unit, sig, role, src.scale, src.offset)  # type: ignore[attr-defined]
+            raw[sig.name] = physical_to_raw(sig, si * gain + bias)
+        data = MessageEncoder(msg).encode(raw, n)
+        times_all.append(t)
+        ids_all.append(np.full(n, msg.frame_id, dtype=np.int64))
+        ext_all.append(np.full(n, bool(msg.is_extended_frame)))
+        data_all.extend(bytes(row) for row in data)
+    if not times_all:
+        return Frames(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool), [], channel), periods
+    t = np.concatenate(times_all)
+    order = np.argsort(t, kind="stable")
+    return (
+        Frames(
+            timestamp=t[order] + t0,
+            arbitration_id=np.concatenate(ids_all)[order],
+            extended=np.concatenate(ext_all)[order],
+            data=[data_all[i] for i in order.tolist()],
+            channel=channel,
+        ),
+        periods,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+
+
+def write_frames(frames: Frames, path: str | Path) -> None:
+    """Write ``frames`` to ``path``; the format follows the extension like ``can.Logger``.
+
+    ``.log`` is written directly in candump ``-L`` format (fast); any other extension python-can
+    knows (``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.mf4``, ``.log.gz`` ...) goes through
+    ``can.Logger``. Raises ``ValueError`` for an extension python-can cannot write.
+    """
+    p = Path(path)
+    if p.suffix.lower() == ".log":
+        ch = frames.channel
+        ts = frames.timestamp.tolist()
+        ids = frames.arbitration_id.tolist()
+        ext = frames.extended.tolist()
+        with open(p, "w", encoding="ascii", newline="\n") as fh:
+            fh.writelines(
+                f"({t:.6f}) {ch} {i:08X}#{d.hex().upper()}\n"
+                if e
+                else f"({t:.6f}) {ch} {i:03X}#{d.hex().upper()}\n"
+                for t, i, e, d in zip(ts, ids, ext, frames.data, strict=True)
+            )
+        return
+    import can
+
+    try:
+        logger = can.Logger(str(p))
+    except ValueError as e:
+        raise ValueError(f"{p}: {e}") from None
+    try:
+        for m in frames.can_messages():
+            logger.on_message_received(m)
+    finally:
+        logger.stop()
