@@ -203,7 +203,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     c_x = spec.c_x if spec.c_x is not None else float(rng.uniform(0.29, 0.35))
     accel_bias = float(rng.normal(0.0, 0.02)) if dist else 0.0
 
-    n_steps = int(round(spec.duration_s / (DT * SUB)))
+    n_steps = round(spec.duration_s / (DT * SUB))
     n = n_steps * SUB
     length = prof.v_range_kmh[1] / 3.6 * 1.15 * spec.duration_s + 3000.0
     road = make_road(
