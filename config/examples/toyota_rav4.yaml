@@ -28,9 +28,13 @@ vehicle:
   # its middle, not fitted to this car. It also absorbs accessory loads (alternator, A/C), which
   # ETQREAL (the ECU's actual engine torque) does not subtract.
   drivetrain_efficiency: 0.87
-  # Four 17" alloy wheels with 225/65R17 tyres, ~1.0 kg m^2 each (approximate); the engine's and
-  # gearbox's inertia reflected to the wheels adds little in the top gears used on a freeway.
-  rotating_inertia_kgm2: 4.0
+  # Rotating parts reduced to the wheels (eq. 12, no engaged gear known): four 17" alloy wheels
+  # with 225/65R17 tyres ~1.0 kg m^2 each (approximate) = 4.0, plus the engine side (crank
+  # train, flexplate, converter pump; ~0.2 kg m^2 for a 2.5 L four, an estimate) times the
+  # squared overall ratio omega_eng/omega_wheel, median 4.15 in the real minute (3rd/4th gear at
+  # 29-73 km/h): 0.2 * 4.15^2 = 3.4. ETQREAL is the engine's torque before it accelerates its
+  # own inertia, so that inertia belongs here.
+  rotating_inertia_kgm2: 7.4
   driven_axle: front             # FWD, and the AWD version drives the front axle when cruising
   track_width_m: 1.57            # front tread ~61.8 in (approximate)
   # opendbc's TOYOTA_RAV4 mass 3650 lb = 1656 kg curb; GVWR ~2130 kg; wide bounds on purpose.
