@@ -62,6 +62,8 @@ class FaultyBus(can.BusABC):
         self.clock = clock
         self.recv_errors: deque[BaseException] = deque()
         self.send_errors: deque[BaseException] = deque()
+        #: frames delivered whatever the filters (socketcan passes error frames this way)
+        self.unfiltered: deque[can.Message] = deque()
         self.sticky_send_error: BaseException | None = None
         self.sent: list[can.Message] = []
         self.filters_seen = can_filters
@@ -72,6 +74,8 @@ class FaultyBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self.recv_errors:
             raise self.recv_errors.popleft()
+        if self.unfiltered:
+            return self.unfiltered.popleft()
         if self.clock is None:
             return super().recv(timeout)
         while True:
@@ -213,19 +217,25 @@ class Rig:
         tmp_path: Path,
         *,
         period_s: float = 1.0,
-        pipeline: FakePipeline | None = None,
+        pipeline: Any = None,
         state: bool = True,
         jsonl: bool = True,
         state_interval_s: float = 0.0,
         notifier: Notifier | None = None,
         data_offset: float = EPOCH,
+        real_pipeline: bool = False,
     ) -> None:
         self.cfg = config(period_s)
         self.clock = FakeClock()
         self.channel = f"daemon-test-{next(_chan)}"
         self.factory = FaultyFactory(self.channel, self.clock)
-        self.pipeline = pipeline or FakePipeline()
         db = load_dbc(self.cfg.dbc).db
+        self.db = db
+        if real_pipeline:
+            from canmass.core.pipeline import Pipeline
+
+            pipeline = Pipeline(self.cfg, db)
+        self.pipeline = pipeline or FakePipeline()
         self.codec = OutputCodec.from_db(
             db, "MassEstimate", mass_min_kg=1500, mass_max_kg=3200, mass_prior_kg=2100
         )
@@ -268,8 +278,14 @@ class Rig:
             self.next_frame += period
         return n
 
-    def run(self, seconds: float, *, frames: bool = False) -> int:
-        """Step the daemon for ``seconds`` of fake time; optionally feed 100 Hz frames."""
+    def run(
+        self, seconds: float, *, frames: bool = False, script: list[can.Message] | None = None
+    ) -> int:
+        """Step the daemon for ``seconds`` of fake time; optionally feed 100 Hz frames.
+
+        ``script``: recorded frames (time base = fake clock + ``data_offset``), each sent when
+        the fake clock reaches it; the sent ones are removed from the list.
+        """
         end = self.clock.t + seconds
         sent = 0
         while self.clock.t < end:
@@ -277,6 +293,14 @@ class Rig:
                 sent += self.send_frames_until(self.clock.t)
             else:
                 self.next_frame = None
+            if script:
+                due = self.clock.t + self.data_offset
+                i = 0
+                while i < len(script) and script[i].timestamp <= due:
+                    self.sender.send(script[i])
+                    i += 1
+                del script[:i]
+                sent += i
             self.daemon.step()
         return sent
 

@@ -154,8 +154,13 @@ class Daemon:
             return False
         try:
             self.pipeline.load_state(res.pipeline or {})
-        except (ValueError, KeyError, TypeError) as e:
-            log.warning("state %s: incompatible (%s); starting without a prior", path, e)
+        except Exception as e:  # ValueError when incompatible; anything else must not be fatal
+            log.warning(
+                "state %s: incompatible (%s: %s); starting without a prior",
+                path,
+                type(e).__name__,
+                e,
+            )
             return False
         self.restored = res.last_estimate
         if res.last_estimate is not None:

@@ -1,0 +1,165 @@
+"""The daemon driving the real core ``Pipeline`` on the virtual bus, with a synthetic drive.
+
+The drive comes from ``tests/chain_synth.py`` (the chain's small independent generator: a known
+2038 kg car on the default DBC). The daemon must give what a direct replay of the same frames
+gives, count the frames the core rejects, survive time jumps and never publish outside the range.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import can
+import pytest
+
+from canmass.core.pipeline import Pipeline
+from chain_synth import Drive, frames, simulate
+from daemon_fakes import EPOCH, config, make_rigs
+
+TRUE_MASS = 2038.0
+
+
+@pytest.fixture
+def rig(tmp_path: Path):
+    yield from make_rigs(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def drive() -> list[can.Message]:
+    cfg = config()
+    from canmass.dbc import load_dbc
+
+    db = load_dbc(cfg.dbc).db
+    d = Drive(mass_kg=TRUE_MASS, duration_s=120.0, noise=True, t0=1000.0)
+    return frames(cfg, db, simulate(cfg, d), d)
+
+
+def _script(drive: list[can.Message], shift: float = 0.0) -> list[can.Message]:
+    out = copy.deepcopy(drive)
+    if shift:
+        for m in out:
+            m.timestamp += shift
+    return out
+
+
+def _replay(cfg, db, msgs: list[can.Message]) -> Pipeline:
+    p = Pipeline(cfg, db)
+    for i in range(0, len(msgs), 100):
+        p.feed(msgs[i : i + 100])
+    return p
+
+
+def _live(rig, drive):
+    r = rig(real_pipeline=True, data_offset=0.0)  # frames' time base = the fake clock (1000 s)
+    r.start()
+    script = _script(drive)
+    r.run(121.0, script=script)
+    assert not script
+    return r
+
+
+def test_daemon_loses_no_frame_and_converges(rig, drive) -> None:
+    r = _live(rig, drive)
+    assert r.daemon.counters["rx_frames"] == len(drive)  # no configured frame lost
+    assert r.pipeline.counters["decoded"] == len(drive)
+    published = r.published()
+    assert len(published) == 122
+    # t = 1000 ... 1121: VALID while frames flow, STALE once they stopped (drive ends at 1120)
+    assert [f["status"] for f in published[-3:]] == ["VALID", "VALID", "STALE"]
+    assert published[-2]["mass_kg"] == pytest.approx(TRUE_MASS, rel=0.01)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="core: Pipeline.poll(now) between feeds changes later estimates (block boundaries "
+    "follow the poll times; e.g. batches of 100 frames + a poll every 0.3 s: 2040.06 kg vs "
+    "2038.72 kg without polls) - reported to the chain helper",
+)
+def test_daemon_estimates_like_a_direct_replay(rig, drive) -> None:
+    r = _live(rig, drive)
+    last_t = drive[-1].timestamp
+    direct = _replay(r.cfg, r.db, drive).poll(last_t)
+    live = r.pipeline.poll(last_t)
+    assert live.mass_kg == pytest.approx(direct.mass_kg, rel=1e-9)
+    assert live.updates == direct.updates and live.status == direct.status
+
+
+def test_rejected_frames_are_counted_by_the_core(rig, drive) -> None:
+    r = rig(real_pipeline=True, data_offset=0.0)
+    r.start()
+    script = _script(drive[:5000])
+    r.run(5.0, script=script)
+    bus = r.factory.current
+    t = r.clock.t
+    bus.unfiltered.extend(
+        [
+            can.Message(timestamp=t, arbitration_id=0x20000004, is_error_frame=True, dlc=8),
+            can.Message(timestamp=t, arbitration_id=0xC0, is_remote_frame=True, dlc=8),
+            can.Message(timestamp=t, arbitration_id=0xC0, is_extended_id=False, data=b"\x01\x02"),
+            can.Message(timestamp=t, arbitration_id=0x555, is_extended_id=False, data=bytes(8)),
+        ]
+    )
+    r.run(1.0)
+    c = r.pipeline.counters
+    assert (c["error"], c["remote"], c["short_dlc"], c["unknown_id"]) == (1, 1, 1, 1)
+    assert r.daemon.counters["core_errors"] == 0
+    assert r.published()[-1]["status"] in ("NO_DATA", "CONVERGING", "STALE")
+
+
+def test_time_jumps_are_realigned_and_the_loop_goes_on(rig, drive) -> None:
+    r = rig(real_pipeline=True, data_offset=0.0)
+    r.start()
+    first, second, third = drive[:9000], drive[9000:18000], drive[18000:27000]
+    r.run(20.0, script=_script(first))
+    r.data_offset = 3600.0
+    r.run(20.0, script=_script(second, 3600.0 - 20.0))
+    r.data_offset = -3600.0
+    r.run(20.0, script=_script(third, -3600.0 - 40.0))
+    c = r.pipeline.counters
+    assert c["gaps"] >= 1 and c["rewinds"] >= 1
+    assert r.daemon.counters["core_errors"] == 0
+    assert r.daemon.counters["published"] == 61
+    assert all(1500 <= f["mass_kg"] <= 3200 for f in r.published())
+
+
+def test_spoofed_inputs_cannot_push_the_mass_out_of_range(rig, drive) -> None:
+    """Frames claiming full torque while barely accelerating (an absurd 'mass')."""
+    cfg = config()
+    r = rig(real_pipeline=True, data_offset=0.0)
+    torque = cfg.signals["clutch_torque"][0]
+    msg_t = r.db.get_message_by_name(torque.message)
+    msg_d = r.db.get_message_by_name("VehicleDynamics")
+    spoof: list[can.Message] = []
+    for m in _script(drive):
+        if m.arbitration_id == msg_t.frame_id:
+            vals = msg_t.decode(m.data, decode_choices=False)
+            vals["ClutchTorque"] = 2900.0
+            m.data = msg_t.encode(vals)
+        elif m.arbitration_id == msg_d.frame_id:
+            vals = msg_d.decode(m.data, decode_choices=False)
+            vals["LongAccel"] = 0.3
+            m.data = msg_d.encode(vals)
+        spoof.append(m)
+    r.start()
+    r.run(121.0, script=spoof)
+    frames_out = r.published()
+    assert all(1500.0 <= f["mass_kg"] <= 3200.0 for f in frames_out)
+    assert r.daemon.counters["core_errors"] == 0
+
+
+def test_restart_publishes_valid_at_once(rig, drive) -> None:
+    r = rig(real_pipeline=True, data_offset=0.0)
+    r.start()
+    r.run(120.0, script=_script(drive))
+    assert r.published()[-1]["status"] == "VALID"
+    mass = r.pipeline.poll(drive[-1].timestamp).mass_kg
+    r.close()
+    r2 = rig(real_pipeline=True, data_offset=EPOCH)
+    assert r2.daemon.restore_state() is True
+    r2.daemon.restore_state = lambda: True  # already done
+    r2.start()
+    r2.run(0.01)
+    first = r2.published()
+    assert len(first) == 1 and first[0]["status"] == "VALID"
+    assert first[0]["mass_kg"] == pytest.approx(mass, abs=0.5)
