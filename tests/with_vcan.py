@@ -352,14 +352,16 @@ class Tail:
             self.stream.flush()
 
 
-def qemu_command(kv_image: Path, initrd: Path, job: Path, console: Path, mem: int, smp: int):
+def qemu_command(
+    kv_image: Path, initrd: Path, job: Path, console: Path, mem: int, smp: int, cpu: str
+) -> list[str]:
     """The qemu-system-x86_64 argument vector."""
     return [
         "qemu-system-x86_64",
         "-accel",
         "tcg,thread=multi",
         "-cpu",
-        "max",
+        cpu,
         "-m",
         str(mem),
         "-smp",
@@ -397,7 +399,7 @@ def run_qemu(cmd: list[str], args: argparse.Namespace) -> int:
         build_initramfs(kv, initrd, args.cache)
         job = write_job(jobdir, cmd, os.getcwd())
         console = jobdir / "console.log"
-        qcmd = qemu_command(image, initrd, job, console, args.mem, args.smp)
+        qcmd = qemu_command(image, initrd, job, console, args.mem, args.smp, args.cpu)
         log(f"no vcan0 on this kernel: booting kernel {kv} in QEMU (TCG) for the job")
         t0 = time.monotonic()
         proc = subprocess.Popen(
@@ -472,7 +474,10 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
         own, cmd = [], argv
         while cmd and cmd[0].startswith("-"):
             own.append(cmd.pop(0))
-            if own[-1] in {"--mode", "--timeout", "--kernel", "--mem", "--smp", "--cache"} and cmd:
+            if (
+                own[-1] in {"--mode", "--timeout", "--kernel", "--mem", "--smp", "--cache", "--cpu"}
+                and cmd
+            ):
                 own.append(cmd.pop(0))
     p = argparse.ArgumentParser(prog="with_vcan.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--mode", choices=("auto", "native", "qemu"), default="auto")
@@ -480,6 +485,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument("--kernel", default=os.environ.get("WITH_VCAN_KERNEL"), help="kernel version")
     p.add_argument("--mem", type=int, default=2048, help="guest memory, MiB")
     p.add_argument("--smp", type=int, default=2, help="guest CPUs")
+    p.add_argument("--cpu", default="max", help="QEMU CPU model (numpy needs x86-64-v2)")
     p.add_argument(
         "--cache", default="loose", choices=("none", "loose", "mmap"), help="9p cache mode"
     )
