@@ -195,3 +195,32 @@ class OlsStandIn:
 
     def to_dict(self) -> dict:
         return {"rows": sum(len(x) for x in self.t)}
+
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def default_doc() -> dict:
+    """The repository's default config as a YAML document, with an absolute DBC path."""
+    import yaml
+
+    doc = yaml.safe_load((ROOT / "config" / "canmass.yaml").read_text())
+    doc["dbc"] = str(ROOT / "dbc" / "canmass.dbc")
+    return doc
+
+
+def write_config(tmp_path, doc: dict, name: str = "cfg.yaml"):
+    """Write a config document; return its path."""
+    import yaml
+
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def write_candump(path, msgs) -> None:
+    """Write frames as a candump -L log."""
+    w = can.CanutilsLogWriter(str(path), channel="can0")
+    for m in msgs:
+        w.on_message_received(m)
+    w.stop()

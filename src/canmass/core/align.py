@@ -100,7 +100,7 @@ def align(state: AlignState, k0: int, k1: int) -> AlignedBlock:
                 v = np.full(n, state.last_value[j])
                 lts = np.full(n, state.last_ts[j])
             values[:, j] = v
-            fresh[:, j] = (t - lts) <= state.timeouts_s[j]
+            fresh[:, j] = (t - lts) <= state.timeouts_s[j] + 1e-9
         used = int(np.searchsorted(eff, t_last, side="right")) if len(eff) else 0
         if used:
             state.last_value[j] = val[used - 1]

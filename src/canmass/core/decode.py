@@ -17,7 +17,7 @@ import cantools.database
 import numpy as np
 
 from canmass import units
-from canmass.config import FORCE_MODELS, ROLE_UNITS, Config, Problem
+from canmass.config import ROLE_UNITS, Config, Problem
 
 #: Roles whose value is a state (flag, gear number): the unit is not converted.
 UNITLESS_ROLES = frozenset({"brake", "gear"})
@@ -133,7 +133,8 @@ def bind(cfg: Config, db: cantools.database.Database) -> tuple[DecodePlan, list[
 
     Returns the plan (sources that resolved) and the problems (errors and warnings, each
     ``FILE:KEY: reason``): missing message or signal, unknown unit or one of the wrong dimension,
-    a role the force model needs that did not resolve, a missing or incomplete output message.
+    a missing or incomplete output message. (Roles the force model needs but the config lacks
+    are the config's own error.)
     """
     file = str(cfg.path)
     problems: list[Problem] = []
@@ -223,12 +224,6 @@ def bind(cfg: Config, db: cantools.database.Database) -> tuple[DecodePlan, list[
             mp.min_len = max(mp.min_len, _last_byte(sig) + 1)
             plan.sources[(role, i)] = (msg.frame_id, len(mp.codecs))
             mp.codecs.append(codec)
-    resolved = {r for r, _ in plan.sources}
-    for role in FORCE_MODELS[cfg.force_model]:
-        if role in cfg.signals and role not in resolved:
-            problems.append(
-                Problem(file, f"signals.{role}", f"is required by force model {cfg.force_model}")
-            )
     problems.extend(check_output_message(cfg, db))
     return plan, problems
 

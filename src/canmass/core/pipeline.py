@@ -391,7 +391,7 @@ class Pipeline:
                     if c >= 0:
                         newest[c] = max(newest[c], slot.ts[-1])
         age = t - newest
-        return bool(np.any(self._required & (age > self._align.timeouts_s)))
+        return bool(np.any(self._required & (age > self._align.timeouts_s + 1e-9)))
 
     def _boundary_estimate(self, t: float) -> Estimate:
         est = self.estimator.estimate(t)

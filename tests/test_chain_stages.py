@@ -1,0 +1,335 @@
+"""Align, ring buffer, regress, filter, gate, downsample: each stage on its own."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from canmass.config import FilterSettings, G, GateSettings, load_config
+from canmass.core import downsample
+from canmass.core import filter as lowpass
+from canmass.core.align import AlignState, add_samples, align
+from canmass.core.gate import Gate, GateState
+from canmass.core.regress import (
+    CH,
+    CHANNELS,
+    EV_BRAKE,
+    EV_SHIFT,
+    Regressor,
+    RegressState,
+    air_density,
+    rotating_mass,
+    sin_grade,
+    tractive_force_clutch,
+    tractive_force_engine_power,
+    tractive_force_motor,
+)
+from canmass.core.ringbuffer import RingBuffer
+
+# ------------------------------------------------------------------ align
+
+
+def _state(timeouts=(0.5,)) -> AlignState:
+    return AlignState(100.0, np.array(timeouts, dtype=float))
+
+
+def test_zero_order_hold_on_the_tick_grid() -> None:
+    st = _state()
+    add_samples(st, 0, np.array([0.003, 0.021, 0.041]), np.array([1.0, 2.0, 3.0]))
+    blk = align(st, 0, 6)
+    np.testing.assert_allclose(blk.t, [0.0, 0.01, 0.02, 0.03, 0.04, 0.05])
+    assert np.isnan(blk.values[0, 0])  # nothing yet at t=0
+    np.testing.assert_allclose(blk.values[1:, 0], [1, 1, 2, 2, 3])
+    np.testing.assert_array_equal(blk.fresh[:, 0], [False, True, True, True, True, True])
+
+
+def test_a_sample_at_exactly_a_tick_counts_for_that_tick() -> None:
+    st = _state()
+    add_samples(st, 0, np.array([0.02]), np.array([7.0]))
+    blk = align(st, 1, 4)
+    assert np.isnan(blk.values[0, 0])
+    np.testing.assert_allclose(blk.values[1:, 0], [7, 7])
+
+
+def test_staleness_after_the_timeout() -> None:
+    st = _state((0.05,))
+    add_samples(st, 0, np.array([0.0]), np.array([1.0]))
+    blk = align(st, 0, 10)
+    # age 0..0.05 s fresh, older stale; value held throughout
+    np.testing.assert_array_equal(blk.fresh[:, 0], [True] * 6 + [False] * 4)
+    np.testing.assert_allclose(blk.values[:, 0], 1.0)
+
+
+def test_samples_after_the_block_wait_for_the_next_one() -> None:
+    st = _state()
+    add_samples(st, 0, np.array([0.005, 0.035]), np.array([1.0, 2.0]))
+    a = align(st, 0, 2)
+    b = align(st, 2, 5)
+    np.testing.assert_allclose(a.values[:, 0], [np.nan, 1.0])
+    np.testing.assert_allclose(b.values[:, 0], [1.0, 1.0, 2.0])
+
+
+def test_late_and_reversed_samples_apply_at_the_next_tick() -> None:
+    st = _state()
+    add_samples(st, 0, np.array([0.001]), np.array([1.0]))
+    align(st, 0, 5)  # ticks up to 0.04 done
+    # a frame stamped in the past, then two out of order
+    add_samples(st, 0, np.array([0.02, 0.062, 0.055]), np.array([5.0, 6.0, 7.0]))
+    blk = align(st, 5, 9)
+    # 0.02 (late) applies from 0.05; 0.055 arrives after 0.062: it is newer in arrival order
+    np.testing.assert_allclose(blk.values[:, 0], [5.0, 5.0, 7.0, 7.0])
+    assert st.late == 2
+
+
+def test_multiple_sources_keep_their_own_hold_and_timeout() -> None:
+    st = _state((0.5, 0.02))
+    add_samples(st, 0, np.array([0.0]), np.array([1.0]))
+    add_samples(st, 1, np.array([0.0, 0.03]), np.array([10.0, 11.0]))
+    blk = align(st, 0, 7)
+    np.testing.assert_allclose(blk.values[:, 1], [10, 10, 10, 11, 11, 11, 11])
+    np.testing.assert_array_equal(blk.fresh[:, 1], [1, 1, 1, 1, 1, 1, 0])
+    assert blk.fresh[:, 0].all()
+
+
+# ------------------------------------------------------------------ ring buffer
+
+
+def test_ring_buffer_wraps_and_refuses_to_overwrite() -> None:
+    rb = RingBuffer(5, 2)
+    rb.push(np.arange(8.0).reshape(4, 2))
+    np.testing.assert_allclose(rb.pop(3), [[0, 1], [2, 3], [4, 5]])
+    rb.push(np.arange(100.0, 108.0).reshape(4, 2))  # wraps around
+    assert len(rb) == 5 and rb.free == 0
+    with pytest.raises(OverflowError):
+        rb.push(np.zeros((1, 2)))
+    np.testing.assert_allclose(rb.get(rb.start, rb.end)[:, 0], [6, 100, 102, 104, 106])
+    np.testing.assert_allclose(rb.pop()[:, 0], [6, 100, 102, 104, 106])
+    assert len(rb) == 0
+    with pytest.raises(IndexError):
+        rb.get(0, 1)
+
+
+# ------------------------------------------------------------------ regress
+
+
+def test_force_models_and_equations() -> None:
+    assert tractive_force_clutch(np.array([100.0]), np.array([2.0]), 3.0, 0.9, 0.3)[0] == (
+        pytest.approx(100 * 2 * 3 * 0.9 / 0.3)
+    )
+    f = tractive_force_engine_power(
+        np.array([100.0, 100.0]), np.array([200.0, 200.0]), np.array([20.0, 0.1]), 0.9, 2.0
+    )
+    np.testing.assert_allclose(f, [0.9 * 100 * 200 / 20, 0.9 * 100 * 200 / 2.0])
+    assert tractive_force_motor(np.array([50.0]), 9.0, 0.95, 0.33)[0] == pytest.approx(
+        50 * 9 * 0.95 / 0.33
+    )
+    assert rotating_mass(5.0, 0.5) == pytest.approx(20.0)
+    assert air_density(101_325.0, 288.15) == pytest.approx(1.2248, abs=1e-3)  # eq. 15
+    assert sin_grade(np.array([G * 0.05 + 1.0]), np.array([1.0]))[0] == pytest.approx(0.05)
+
+
+def _roles(n: int, **kw) -> dict:
+    base = {
+        "vehicle_speed": np.full(n, 20.0),
+        "acceleration": np.full(n, 0.5),
+        "clutch_torque": np.full(n, 200.0),
+        "gear": np.full(n, 3.0),
+        "brake": np.zeros(n),
+    }
+    base.update(kw)
+    return base
+
+
+def test_regressor_builds_B_with_rotating_mass_per_gear() -> None:
+    cfg = load_config(None)
+    veh = cfg.vehicle
+    r = Regressor(cfg)
+    st = RegressState()
+    v = 20.0 + 0.01 * np.arange(10)  # dv/dt = 1 m/s^2 at 100 Hz
+    ch, ev = r.run(st, _roles(10, vehicle_speed=v), np.zeros(10, bool))
+    force = (
+        200
+        * veh.gear_ratios[2]
+        * veh.final_drive_ratio
+        * veh.drivetrain_efficiency
+        / (veh.wheel_radius_m)
+    )
+    m_rot = veh.gear_inertia_kgm2[2] / veh.wheel_radius_m**2
+    np.testing.assert_allclose(ch[1:, CH["dvdt"]], 1.0)
+    np.testing.assert_allclose(ch[1:, CH["B"]], force - m_rot * 1.0)
+    rho = air_density(cfg.environment.air_pressure_pa, cfg.environment.air_temperature_k)
+    np.testing.assert_allclose(ch[:, CH["drag"]], 0.5 * rho * veh.frontal_area_m2 * v**2)
+    assert not ev.any()
+    # the difference quotient continues across blocks
+    ch2, _ = r.run(st, _roles(3, vehicle_speed=np.array([20.1, 20.11, 20.12])), np.zeros(3, bool))
+    np.testing.assert_allclose(ch2[:, CH["dvdt"]], 1.0)
+
+
+def test_regressor_events_gear_and_brake() -> None:
+    cfg = load_config(None)
+    r = Regressor(cfg)
+    gear = np.array([3, 3, 4, 4, 0, 0, 15, 4], dtype=float)
+    brake = np.array([0, 0, 0, 1, 0, 0, 0, 0], dtype=float)
+    _, ev = r.run(RegressState(), _roles(8, gear=gear, brake=brake), np.zeros(8, bool))
+    assert ev[2] & EV_SHIFT and ev[4] & EV_SHIFT
+    assert ev[3] & EV_BRAKE
+    assert ev[4] & 4 and ev[5] & 4  # open clutch
+    assert ev[6] & 8  # gear 15 is not a gear of this car
+    assert ev[0] == 0 and ev[1] == 0
+
+
+def test_air_density_from_ambient_roles_or_config() -> None:
+    cfg = load_config(None)
+    r = Regressor(cfg)
+    roles = _roles(
+        3,
+        ambient_temperature=np.array([273.15, np.nan, 300.0]),
+        ambient_pressure=np.array([100_000.0, 100_000.0, np.nan]),
+    )
+    rho = r.density(roles, 3)
+    np.testing.assert_allclose(
+        rho,
+        [
+            air_density(100_000.0, 273.15),
+            air_density(100_000.0, cfg.environment.air_temperature_k),
+            air_density(cfg.environment.air_pressure_pa, 300.0),
+        ],
+    )
+
+
+# ------------------------------------------------------------------ filter
+
+
+def test_filter_is_the_configured_butterworth_and_streams_in_blocks() -> None:
+    sos = lowpass.design(FilterSettings(3, 1.0, 10.0), 100.0)
+    np.testing.assert_allclose(sos, signal.butter(3, 1.0, fs=100.0, output="sos"))
+    assert lowpass.attenuation_db(sos, 1.0, 100.0) == pytest.approx(3.01, abs=0.05)
+    assert lowpass.attenuation_db(sos, 10.0, 100.0) > 55
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(1000, 4)) + np.arange(4)
+    whole = lowpass.run(lowpass.FilterState(sos, 4), x)
+    st = lowpass.FilterState(sos, 4)
+    parts = [lowpass.run(st, x[a:b]) for a, b in ((0, 1), (1, 333), (333, 334), (334, 1000))]
+    np.testing.assert_allclose(np.concatenate(parts), whole, atol=1e-12)
+
+
+def test_filter_delay_is_identical_across_columns() -> None:
+    sos = lowpass.design(FilterSettings(), 100.0)
+    n = 600
+    step = (np.arange(n) >= 200).astype(float)
+    x = np.column_stack([step * s + o for s, o in ((1, 0), (250.0, 3.0), (-0.01, 1.0))])
+    y = lowpass.run(lowpass.FilterState(sos, 3), x)
+    norm = (y - y[0]) / (y[-1] - y[0])
+    np.testing.assert_allclose(norm[:, 1], norm[:, 0], atol=1e-9)
+    np.testing.assert_allclose(norm[:, 2], norm[:, 0], atol=1e-9)
+    # the first sample sets the state: a constant input passes without a start-up transient
+    np.testing.assert_allclose(y[:200, 1], 3.0)
+    cross = np.argmax(norm[:, 0] >= 0.5) - 200
+    assert 20 <= cross <= 40  # ~0.3 s for 3rd order at 1 Hz
+    assert lowpass.group_delay_s(sos, 100.0) == pytest.approx(2 / (2 * math.pi * 1.0), rel=0.05)
+
+
+def test_noise_gain_matches_monte_carlo() -> None:
+    sos = lowpass.design(FilterSettings(), 100.0)
+    rng = np.random.default_rng(1)
+    y = signal.sosfilt(sos, rng.normal(size=400_000))
+    assert np.std(y[1000:]) == pytest.approx(lowpass.noise_gain(sos), rel=0.03)
+    v = rng.normal(size=400_000)
+    d = signal.sosfilt(sos, np.diff(v, prepend=0.0) * 100.0)
+    assert np.std(d[1000:]) == pytest.approx(lowpass.derivative_noise_gain(sos, 100.0), rel=0.03)
+
+
+# ------------------------------------------------------------------ gate + downsample
+
+
+def _filtered(n: int, v: float = 20.0, acc: float = 0.5) -> np.ndarray:
+    f = np.zeros((n, len(CHANNELS)))
+    f[:, CH["v"]] = v
+    f[:, CH["acc"]] = acc
+    f[:, CH["dvdt"]] = acc  # flat road
+    for w in ("fl", "fr", "rl", "rr"):
+        f[:, CH[w]] = v
+    return f
+
+
+def _run_gate(gate: Gate, f: np.ndarray, ev: np.ndarray, k0: int = 0, block: int | None = None):
+    st = GateState(until=k0 - 1)
+    n = len(f)
+    block = block or n
+    ts = []
+    for a in range(0, n, block):
+        k = np.arange(k0 + a, k0 + min(n, a + block))
+        t, _, _ = gate.run(st, k, k / 100.0, f[a : a + block], ev[a : a + block])
+        ts.append(t)
+    ts.append(gate.flush(st)[0])
+    return np.round(np.concatenate(ts) * 100).astype(int), st
+
+
+def test_downsample_takes_every_tenth_tick_of_the_absolute_grid() -> None:
+    assert downsample.step(100, 10) == 10
+    np.testing.assert_array_equal(
+        np.flatnonzero(downsample.row_mask(np.arange(5, 36), 10)), [5, 15, 25]
+    )
+
+
+def test_gate_dilates_events_by_dilate_s() -> None:
+    gate = Gate(GateSettings(dilate_s=0.5, startup_s=0, shift_dilate_s=0), 100, 10)
+    f = _filtered(300)
+    ev = np.zeros(300, np.uint8)
+    ev[100] = EV_BRAKE
+    rows, st = _run_gate(gate, f, ev)
+    expected = [k for k in range(0, 300, 10) if not 100 <= k <= 150]
+    assert rows.tolist() == expected
+    assert st.excluded_by == {"brake": 1}  # tick 100 is a row tick: counted
+    ev[100] = 0
+    ev[101] = EV_BRAKE
+    rows, st = _run_gate(gate, f, ev)
+    assert rows.tolist() == [k for k in range(0, 300, 10) if not 101 <= k <= 151]
+
+
+def test_gate_shift_excludes_before_and_after_even_across_blocks() -> None:
+    gate = Gate(GateSettings(dilate_s=0.5, startup_s=0, shift_dilate_s=0.3), 100, 10)
+    f = _filtered(400)
+    ev = np.zeros(400, np.uint8)
+    ev[205] = EV_SHIFT
+    for block in (400, 7, 100, 1):
+        rows, _ = _run_gate(gate, f, ev, block=block)
+        assert rows.tolist() == [k for k in range(0, 400, 10) if not 175 <= k <= 285], block
+
+
+def test_gate_startup_and_thresholds() -> None:
+    s = GateSettings(startup_s=1.0, dilate_s=0.2, shift_dilate_s=0, v_min_mps=3.0, a_min_mps2=0.05)
+    gate = Gate(s, 100, 10)
+    f = _filtered(400)
+    f[250:260, CH["acc"]] = 0.01  # below a_min: just that row, no dilation
+    f[300:301, CH["v"]] = 2.0  # below v_min: an event, dilated
+    for w in ("fl", "fr", "rl", "rr"):
+        f[300:301, CH[w]] = 2.0
+    st = GateState()
+    gate.restart(st, 1000)
+    k = np.arange(1000, 1400)
+    t, A, B = gate.run(st, k, k / 100, f, np.zeros(400, np.uint8))
+    t2, _, _ = gate.flush(st)
+    rows = (np.round(np.concatenate([t, t2]) * 100).astype(int) - 1000).tolist()
+    assert rows == [k for k in range(100, 400, 10) if k != 250 and not 300 <= k <= 320]
+    assert A.shape[1] == 3 and len(A) == len(B) == len(t)
+    np.testing.assert_allclose(A[:, 0], G)  # flat road: g cos(alpha) = g
+
+
+def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
+    s = GateSettings(
+        startup_s=0, dilate_s=0.1, shift_dilate_s=0, slip_max=0.05, lat_accel_max_mps2=0.6
+    )
+    gate = Gate(s, 100, 10, driven_axle="front", track_width_m=1.6, wheels=True)
+    f = _filtered(300)
+    f[100, CH["fl"]] = 20.0 * 1.08  # driven wheel spins: slip 8 %
+    f[200, CH["rl"]] = 19.9  # rear (free) axle: 0.1 m/s difference -> a_y = 20*0.1/1.6 = 1.25
+    f[205, CH["fl"]] = 20.5  # front left fast alone: slip 2.5 % -> fine
+    rows, st = _run_gate(gate, f, np.zeros(300, np.uint8))
+    assert rows.tolist() == [
+        k for k in range(0, 300, 10) if not (100 <= k <= 110 or 200 <= k <= 210)
+    ]
+    assert st.excluded_by == {"slip": 1, "cornering": 1}
