@@ -180,10 +180,14 @@ def test_cp1252_text_loads(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------------------------
 # opendbc's published files (the pip package ships them)
 
-opendbc = pytest.importorskip("opendbc")
+
+@pytest.fixture
+def opendbc():  # type: ignore[no-untyped-def]
+    """The installed opendbc package (these tests skip without it)."""
+    return pytest.importorskip("opendbc")
 
 
-def test_honda_generated_dbc_warnings_point_into_the_include() -> None:
+def test_honda_generated_dbc_warnings_point_into_the_include(opendbc) -> None:  # type: ignore[no-untyped-def]
     d = load_dbc("opendbc:honda_civic_touring_2016_can_generated")
     assert d.db.get_message_by_name("POWERTRAIN_DATA").frame_id == 0x17C
     honda = [w for w in d.warnings if "no signal name" in w]
@@ -205,7 +209,11 @@ def test_honda_generated_dbc_warnings_point_into_the_include() -> None:
         ("ford_lincoln_base_pt", None),
     ],
 )
-def test_opendbc_files_load_with_the_expected_warning(name: str, expect: str | None) -> None:
+def test_opendbc_files_load_with_the_expected_warning(
+    opendbc,
+    name: str,
+    expect: str | None,  # type: ignore[no-untyped-def]
+) -> None:
     d = load_dbc(f"opendbc:{name}")
     assert d.db.messages
     if expect is None:
@@ -216,14 +224,14 @@ def test_opendbc_files_load_with_the_expected_warning(name: str, expect: str | N
         assert re.match(rf"opendbc:{name}:\d+: warning: ", w), w
 
 
-def test_opendbc_29_bit_overflow_is_reported_with_its_line() -> None:
+def test_opendbc_29_bit_overflow_is_reported_with_its_line(opendbc) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(DbcError) as exc:
         load_dbc("opendbc:toyota_2017_ref_pt")
     assert exc.value.line is not None and "wider than 29 bits" in exc.value.reason
 
 
 @pytest.mark.slow
-def test_every_opendbc_file_loads_or_fails_with_a_line() -> None:
+def test_every_opendbc_file_loads_or_fails_with_a_line(opendbc) -> None:  # type: ignore[no-untyped-def]
     base = Path(opendbc.__file__).parent / "dbc"
     failed = {}
     for p in sorted(base.glob("*.dbc")):
@@ -233,3 +241,16 @@ def test_every_opendbc_file_loads_or_fails_with_a_line() -> None:
             assert e.line is not None, str(e)
             failed[p.name] = e.reason
     assert set(failed) <= {"toyota_2017_ref_pt.dbc"}, failed
+
+
+def test_range_written_0_0_dot_0_means_no_range() -> None:
+    d = load_dbc(DATA / "zero_zero_range.dbc")
+    msg = d.db.get_message_by_name("TCU_DCT13")
+    for name in ("Clutch_Driving_Tq", "Cluster_Engine_RPM"):
+        sig = msg.get_signal_by_name(name)
+        assert (sig.minimum, sig.maximum) == (None, None), name
+    ranged = msg.get_signal_by_name("Ranged")
+    assert (ranged.minimum, ranged.maximum) == (0.0, 1.0)
+    assert d.warnings == []
+    data = msg.encode({"Clutch_Driving_Tq": 150, "Cluster_Engine_RPM": 0, "Ranged": 0})
+    assert msg.decode(data)["Clutch_Driving_Tq"] == 150

@@ -292,7 +292,18 @@ def load_dbc(ref: str | Path) -> LoadedDbc:
             raise DbcError(file, ln, f"cantools cannot load it (even after repairs): {reason}")
     if not db.messages:
         warnings.append(fmt(None, "warning: the DBC defines no messages"))
+    _no_range_for_zero_zero(db)
     return LoadedDbc(db, src.path, warnings)
+
+
+def _no_range_for_zero_zero(db: cantools.database.Database) -> None:
+    """A DBC range ``[0|0]`` means "no range given"; cantools knows that only when written
+    ``[0|0]``, not ``[0.0|0.0]`` (Hyundai/Kia files), where it would reject every value but 0."""
+    for msg in db.messages:
+        for sig in msg.signals:
+            if sig.minimum == 0 and sig.maximum == 0:
+                sig.minimum = None
+                sig.maximum = None
 
 
 # --------------------------------------------------------------------------------------------
