@@ -93,16 +93,25 @@ def build(args: argparse.Namespace) -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
+    early: list[str] = []  # a signal during start-up (config, DBC, pipeline) stops cleanly too
+    daemon: Any = None
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        name = signal.Signals(signum).name
+        if daemon is None:
+            early.append(name)
+        else:
+            daemon.stop(name)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    if not logging.getLogger().isEnabledFor(logging.INFO):
+        logging.getLogger("canmass").setLevel(logging.INFO)
     try:
         daemon = build(args)
     except SystemExit as e:
         return int(e.code or 0)
-    if not logging.getLogger().isEnabledFor(logging.INFO):
-        logging.getLogger("canmass").setLevel(logging.INFO)
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        daemon.stop(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    if early:
+        log.info("stopped (%s) during start-up", early[0])
+        return 0
     return daemon.run()
