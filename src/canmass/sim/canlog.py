@@ -13,9 +13,10 @@ initial value (else the raw value of 0, or of the minimum when 0 is out of range
 name says they are a counter (``counter``, ``alive``, ``rolling``) count up modulo their range.
 Checksums are not computed.
 
-Encoding is vectorised: the bit position of every raw bit of every signal is found once by
-encoding single bits with cantools, so byte order and start-bit conventions are cantools' own.
-Multiplexed messages and float signals fall back to cantools frame by frame.
+Encoding is vectorised: the frame position of every raw bit of every signal is computed once
+(``bit_positions``, Intel and Motorola; the tests check it against cantools' ``encode``), then
+each bit is OR-ed into its byte column. Multiplexed messages and float signals fall back to
+cantools frame by frame.
 """
 
 from __future__ import annotations
@@ -156,23 +157,10 @@ class MessageEncoder:
         self.msg = msg
         self.length = int(msg.length)
         self.fast = not msg.is_multiplexed() and not any(s.is_float for s in msg.signals)
-        self.bits: dict[str, list[tuple[int, int]]] = {}
+        self.bits: dict[str, list[tuple[int, int, int]]] = {}
         if self.fast:
-            zeros = {s.name: 0 for s in msg.signals}
             for sig in msg.signals:
-                positions = []
-                for k in range(sig.length):
-                    val = -(1 << k) if (sig.is_signed and k == sig.length - 1) else (1 << k)
-                    data = msg.encode({**zeros, sig.name: val}, scaling=False, strict=False)
-                    word = int.from_bytes(data, "little")  # -(1<<k): the sign bit alone
-                    if word == 0 or word & (word - 1):
-                        self.fast = False
-                        break
-                    pos = word.bit_length() - 1
-                    positions.append((pos // 8, pos % 8))
-                if not self.fast:
-                    break
-                self.bits[sig.name] = positions
+                self.bits[sig.name] = bit_positions(sig, self.length)
 
     def encode(self, raw: dict[str, np.ndarray], n: int) -> np.ndarray:
         """``raw``: signal name → integer column (every signal of the message). (n, length) u8."""
@@ -189,9 +177,33 @@ class MessageEncoder:
         out = np.zeros((n, self.length), dtype=np.uint8)
         for sig in self.msg.signals:
             col = raw[sig.name].astype(np.int64) & ((1 << sig.length) - 1)
-            for k, (byte, bit) in enumerate(self.bits[sig.name]):
+            for k, byte, bit in self.bits[sig.name]:
                 out[:, byte] |= (((col >> k) & 1) << bit).astype(np.uint8)
         return out
+
+
+def bit_positions(sig: cantools.database.Signal, length: int) -> list[tuple[int, int, int]]:
+    """(raw bit k, byte, bit in byte) of every raw bit of ``sig`` that lies inside the frame.
+
+    Intel (little-endian): raw bit k sits at frame bit ``start + k``. Motorola (big-endian): the
+    DBC start bit is the MSB in sawtooth numbering; counting in the frame read as one big-endian
+    word, the MSB is at ``8·(length−1) − 8·(start//8) + start%8`` and bit k at ``msb − L + 1 + k``.
+    Bits a DBC places beyond the frame length are dropped (cantools refuses such frames).
+    """
+    out = []
+    if sig.byte_order == "little_endian":
+        for k in range(sig.length):
+            p = sig.start + k
+            if p // 8 < length:
+                out.append((k, p // 8, p % 8))
+    else:
+        msb = 8 * (length - 1) - 8 * (sig.start // 8) + sig.start % 8
+        for k in range(sig.length):
+            p = msb - sig.length + 1 + k
+            byte = length - 1 - p // 8 if p >= 0 else -1
+            if 0 <= byte < length:
+                out.append((k, byte, p % 8))
+    return out
 
 
 def _raw_limits(sig: cantools.database.Signal) -> tuple[int, int]:

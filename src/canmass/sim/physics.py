@@ -138,7 +138,7 @@ class Drive:
     m_rot: np.ndarray  #: J_red/r² of the engaged state, kg
     f_drive: np.ndarray  #: force the drivetrain delivers at the wheels, N
     f_road: np.ndarray  #: of it reaching the road (less during wheel spin), N
-    f_brake: np.ndarray  #: friction brake force, N (>= 0)
+    f_brake: np.ndarray  #: friction brake force, N (>= 0 while moving)
     f_corner: np.ndarray  #: cornering resistance, N
     f_aero: np.ndarray  #: true aerodynamic drag with wind, N
     state: np.ndarray  #: DRIVE/SHIFT/COAST/STOP/LAUNCH per sample
@@ -574,10 +574,6 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     loss_a = rep(np.asarray(rec_loss), SUB)
     f_road_a = fd_a * (1.0 - loss_a)
     fb_a = rep(np.asarray(rec_fb), SUB)
-    # standing still: the brake holds whatever the drive and gravity do
-    standing = (v_a <= 0.0) & (a_a == 0.0)
-    hold = f_road_a - mass * G * (f_r * np.cos(grade) + np.sin(grade))
-    fb_a = np.where(standing, np.maximum(hold, 0.0), fb_a)
     state_a = rep(np.asarray(rec_state, dtype=np.int8), SUB)
     gear_a = rep(np.asarray(rec_gear, dtype=np.int16), SUB)
     brake_a = rep(np.asarray(rec_brake, dtype=np.int8), SUB)
@@ -586,6 +582,18 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     f_aero = kaero_s[idx_a] * vw * np.abs(vw)
     a_y = v_a**2 * kap_a
     f_corner = mass * c_corner * a_y**2
+    # standing still, or the last step into a stop: the brake holds / stops the car with the
+    # force the balance needs (at a standstill it may point either way)
+    balance = (
+        f_road_a
+        - mass * G * (f_r * np.cos(grade) + np.sin(grade))
+        - f_aero
+        - f_corner
+        - (mass + m_rot) * a_a
+    )
+    v_next = np.append(v_a[1:], v_a[-1] + a_a[-1] * DT)
+    held = (v_a <= 0.0) | (v_next <= 0.0)
+    fb_a = np.where(held, balance, fb_a)
 
     # wheel speeds: yaw in bends, longitudinal slip on the driven / braked axles
     fz_axle = mass * G / 2.0
