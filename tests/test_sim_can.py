@@ -140,10 +140,12 @@ def test_log_round_trip_candump_and_asc(cfg, tmp_path: Path) -> None:
         write_frames(res.frames, p)
         back = list(can.LogReader(str(p)))
         assert len(back) == len(res.frames)
+        # .asc stores times relative to its first frame
+        base = float(res.frames.timestamp[0]) - back[0].timestamp
         for m, f in zip(back[:500], res.frames, strict=False):
             assert m.arbitration_id == f.arbitration_id
             assert bytes(m.data) == f.data
-            assert m.timestamp == pytest.approx(f.timestamp, abs=2e-6)
+            assert m.timestamp + base == pytest.approx(f.timestamp, abs=2e-6)
     first = (tmp_path / "x.log").read_text().splitlines()[0]
     assert first.startswith("(1700000000.") and " can0 " in first and "#" in first
 
