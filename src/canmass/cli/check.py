@@ -302,7 +302,7 @@ def main(args: argparse.Namespace) -> int:
             )
     corr = sign_check(stats)
     if corr is not None:
-        print(f"  acceleration vs d(vehicle_speed)/dt: correlation {corr:+.2f}")
+        print(f"accelerometer vs d(vehicle_speed)/dt: correlation {corr:+.2f}")
         if corr < -0.3:
             print("warning: acceleration falls when the car speeds up: wrong sign? (scale: -1)")
     if sum(st.frames for st in stats.values()) == 0:

@@ -1,0 +1,211 @@
+"""``canmass check``: each class of error as FILE:KEY: reason (exit 2); warnings do not fail."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from canmass.cli import main
+from canmass.config import load_config
+from canmass.dbc import load_dbc
+from chain_synth import ROOT, Drive, default_doc, frames, simulate, write_candump, write_config
+
+RAV4_LOG = ROOT / "tests" / "data" / "real" / "rav4_seg40_bus0.candump.log"
+RAV4_DBC = ROOT / "tests" / "data" / "real" / "toyota_new_mc_pt_generated.dbc"
+
+
+def _check(capsys, *args: str) -> tuple[int, str, str]:
+    rc = main(["check", *args])
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err
+    return rc, cap.out, cap.err
+
+
+def test_default_config_is_clean(capsys) -> None:
+    rc, out, err = _check(capsys)
+    assert rc == 0
+    assert err == ""
+    assert "OK" in out and "clutch_torque" in out
+
+
+def _dbc_variant(tmp_path: Path, old: str, new: str) -> str:
+    text = (ROOT / "dbc" / "canmass.dbc").read_text()
+    assert old in text
+    (tmp_path / "v.dbc").write_text(text.replace(old, new))
+    return "v.dbc"
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        # a role's message is not in the DBC
+        (
+            lambda d, tmp: d["signals"].update(gear={"message": "Getriebe", "signal": "Gear"}),
+            "signals.gear.message: no message 'Getriebe' in DBC",
+        ),
+        # the signal is not in the message
+        (
+            lambda d, tmp: d["signals"].update(gear={"message": "Gearbox", "signal": "Gang"}),
+            "signals.gear.signal: no signal 'Gang' in message Gearbox",
+        ),
+        # unit of the wrong dimension (from the DBC)
+        (
+            lambda d, tmp: d["signals"].update(
+                vehicle_speed={"message": "Ambient", "signal": "AmbientPressure"}
+            ),
+            "signals.vehicle_speed.unit: Ambient.AmbientPressure is in 'hPa' (Pa)",
+        ),
+        # unit of the wrong dimension (in the config)
+        (
+            lambda d, tmp: d["signals"]["vehicle_speed"].update(unit="rpm"),
+            "signals.vehicle_speed.unit: 'rpm' is rad/s, role vehicle_speed needs m/s",
+        ),
+        # unit unknown (in the config)
+        (
+            lambda d, tmp: d["signals"]["acceleration"].update(unit="furlong/fortnight"),
+            "signals.acceleration.unit: unknown unit 'furlong/fortnight'",
+        ),
+        # unit unknown (in the DBC)
+        (
+            lambda d, tmp: d.update(
+                dbc=_dbc_variant(
+                    tmp, '"m/s^2" CANMASS\n SG_ LatAccel', '"ms2x" CANMASS\n SG_ LatAccel'
+                )
+            ),
+            "signals.acceleration.unit: DBC unit 'ms2x' of VehicleDynamics.LongAccel is unknown",
+        ),
+        # a role the force model needs is missing
+        (
+            lambda d, tmp: d["signals"].pop("clutch_torque"),
+            "signals.clutch_torque: is required by force model clutch_torque",
+        ),
+        # implausible vehicle value
+        (
+            lambda d, tmp: d["vehicle"].update(wheel_radius_m=3.0),
+            "vehicle.wheel_radius_m: must be <= 1.5, got 3",
+        ),
+        (
+            lambda d, tmp: d["vehicle"].update(mass_min_kg=4000),
+            "vehicle.mass_max_kg: must exceed mass_min_kg (4000), got 3200",
+        ),
+        # the output message lacks one of its four signals
+        (
+            lambda d, tmp: d.update(dbc=_dbc_variant(tmp, " SG_ MassStd :", " SG_ MassSigma :")),
+            "output.message: MassEstimate lacks signal(s) MassStd",
+        ),
+        # a non-default output message that does not exist
+        (
+            lambda d, tmp: d.update(output={"message": "MassOut", "period_s": 1.0}),
+            "output.message: no message 'MassOut' in DBC",
+        ),
+    ],
+)
+def test_each_error_class_is_file_key_reason_and_exit_2(tmp_path, capsys, edit, expected) -> None:
+    doc = default_doc()
+    edit(doc, tmp_path)
+    cfg = write_config(tmp_path, doc)
+    rc, _, err = _check(capsys, "--config", str(cfg))
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert any(
+        line.startswith(f"{cfg.resolve()}:{expected}") or line.startswith(f"{cfg}:{expected}")
+        for line in lines
+    ), err
+
+
+def test_unloadable_dbc_names_file_and_line(tmp_path, capsys) -> None:
+    (tmp_path / "broken.dbc").write_text(
+        'VERSION ""\nBO_ 100 M: 8 X\n SG_ A : 0|8@1+ (1,0 [0|1] "" X\n'
+    )
+    doc = default_doc()
+    doc["dbc"] = "broken.dbc"
+    cfg = write_config(tmp_path, doc)
+    rc, _, err = _check(capsys, "--config", str(cfg))
+    assert rc == 2
+    assert "broken.dbc" in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_config_and_dbc_files(tmp_path, capsys) -> None:
+    rc, _, err = _check(capsys, "--config", str(tmp_path / "nope.yaml"))
+    assert rc == 2 and err.strip() == f"{tmp_path / 'nope.yaml'}:(file): no such file"
+    doc = default_doc()
+    doc["dbc"] = "missing.dbc"
+    cfg = write_config(tmp_path, doc)
+    rc, _, err = _check(capsys, "--config", str(cfg))
+    assert rc == 2 and "missing.dbc" in err and "no such DBC file" in err
+
+
+def test_warnings_do_not_fail(tmp_path, capsys) -> None:
+    doc = default_doc()
+    doc["vehicle"]["gear_ratios"] = [5.97, 3.31, 3.5, 1.37, 1.0, 0.81, 0.62]  # not decreasing
+    doc["timeouts_s"]["ambient_temperature"] = 0.5  # Ambient is sent every 1 s
+    doc["filter"]["order"] = 1  # weak stop band
+    doc["unknown_top_key"] = 1
+    cfg = write_config(tmp_path, doc)
+    rc, out, err = _check(capsys, "--config", str(cfg))
+    assert rc == 0, err
+    assert "vehicle.gear_ratios: warning: should decrease" in out
+    assert "timeouts_s.ambient_temperature: warning: 0.5 s is shorter than 1.5 cycles" in out
+    assert "filter.stopband_hz: warning" in out
+    assert "unknown_top_key: warning: unknown key" in out
+
+
+def test_check_with_the_rav4_log(capsys) -> None:
+    cfg = ROOT / "config" / "examples" / "toyota_rav4.yaml"
+    rc, out, err = _check(capsys, "--config", str(cfg), str(RAV4_LOG))
+    assert rc == 0, err
+    assert "53800 frames" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines() if line.startswith("  ")}
+    assert rows["vehicle_speed"][1] == "SPEED.SPEED"
+    assert int(rows["vehicle_speed"][2]) == 2487
+    assert float(rows["vehicle_speed"][3]) == pytest.approx(41.5, abs=0.3)
+    assert float(rows["acceleration"][3]) == pytest.approx(83, abs=0.5)
+    assert all(int(r[4]) == 0 for k, r in rows.items() if k not in ("role", "acceleration"))
+    assert "correlation +0." in out  # ACCEL_X with scale -1 follows dv/dt
+    assert "wrong sign" not in out
+
+
+def test_check_log_spots_a_wrong_sign_and_a_wrong_unit(tmp_path, capsys) -> None:
+    doc = yaml_rav4(tmp_path)
+    doc["signals"]["acceleration"]["scale"] = 1
+    doc["signals"]["vehicle_speed"]["unit"] = "m/s"  # really km/h
+    cfg = write_config(tmp_path, doc)
+    rc, out, _ = _check(capsys, "--config", str(cfg), str(RAV4_LOG))
+    assert rc == 0
+    assert "wrong sign? (scale: -1)" in out
+    assert "vehicle_speed: values" not in out  # 73 "m/s" is still plausible...
+    doc["signals"]["vehicle_speed"]["scale"] = 10
+    cfg = write_config(tmp_path, doc)
+    rc, out, _ = _check(capsys, "--config", str(cfg), str(RAV4_LOG))
+    assert "vehicle_speed: values" in out and "check unit/scale" in out
+
+
+def yaml_rav4(tmp_path: Path) -> dict:
+    import yaml
+
+    doc = yaml.safe_load((ROOT / "config" / "examples" / "toyota_rav4.yaml").read_text())
+    doc["dbc"] = str(RAV4_DBC)
+    return doc
+
+
+def test_log_without_configured_frames_or_missing_role(tmp_path, capsys) -> None:
+    rc, _, err = _check(capsys, str(RAV4_LOG))  # default config on the RAV4 log
+    assert rc == 2
+    assert err.strip() == f"{RAV4_LOG}: no frame of any configured message"
+    # a synthetic log lacking the Brake message: that role has no frames
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    d = Drive(duration_s=12.0)
+    msgs = [m for m in frames(cfg, db, simulate(cfg, d), d) if m.arbitration_id != 0x1B0]
+    log = tmp_path / "nobrake.log"
+    write_candump(log, msgs)
+    rc, out, err = _check(capsys, str(log))
+    assert rc == 2
+    assert err.strip().endswith("brake: no frames of Brake (0x1B0)")
+    assert "vehicle_speed" in out
+
+
+def test_missing_log_is_one_line(capsys, tmp_path) -> None:
+    rc, _, err = _check(capsys, str(tmp_path / "x.log"))
+    assert rc == 2 and err.strip() == f"canmass check: {tmp_path / 'x.log'}: no such file"

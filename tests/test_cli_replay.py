@@ -1,0 +1,133 @@
+"""``canmass replay`` on real and synthetic candump logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from canmass.cli import main
+from canmass.config import load_config
+from canmass.dbc import load_dbc
+from chain_synth import ROOT, Drive, default_doc, frames, simulate, write_candump, write_config
+
+RAV4_LOG = ROOT / "tests" / "data" / "real" / "rav4_seg40_bus0.candump.log"
+RAV4_CFG = ROOT / "config" / "examples" / "toyota_rav4.yaml"
+
+
+@pytest.fixture(scope="module")
+def synth_log(tmp_path_factory) -> tuple[Path, Drive]:
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    d = Drive(mass_kg=2100.0, duration_s=150.0, noise=True, seed=11)
+    path = tmp_path_factory.mktemp("replay") / "drive.log"
+    write_candump(path, frames(cfg, db, simulate(cfg, d), d))
+    return path, d
+
+
+def _lines(text: str) -> list[dict]:
+    return [json.loads(x) for x in text.splitlines() if x.strip()]
+
+
+def test_replay_synthetic_log_jsonl_and_summary(synth_log, capsys) -> None:
+    path, d = synth_log
+    assert main(["replay", str(path)]) == 0
+    cap = capsys.readouterr()
+    recs = _lines(cap.out)
+    assert len(recs) == 150  # 149 boundaries + the final line
+    assert all(set(r) >= {"t", "mass_kg", "mass_std_kg", "status", "updates"} for r in recs)
+    assert [r.get("final", False) for r in recs] == [False] * 149 + [True]
+    assert recs[0]["t"] == pytest.approx(d.t0 + 1.0)
+    assert recs[-1]["mass_kg"] == pytest.approx(d.mass_kg, rel=0.01)
+    assert recs[-1]["status"] in ("VALID", "CONVERGING")
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1 and "frames" in err[0] and "kg" in err[0]
+    assert "Traceback" not in cap.err
+
+
+def test_replay_rav4_minute_decodes_without_errors(tmp_path, capsys) -> None:
+    out = tmp_path / "rav4.jsonl"
+    rc = main(["replay", str(RAV4_LOG), "--config", str(RAV4_CFG), "--jsonl", str(out)])
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    recs = _lines(out.read_text())
+    assert len(recs) == 61 and recs[-1]["final"] is True
+    summary = cap.err.strip().splitlines()[-1]
+    assert "53800 frames" in summary
+    for bad in ("malformed", "short_dlc", "out_of_range", "late"):
+        assert bad not in summary
+    # a mass in the plausible range for a loaded RAV4 (reference 1792 kg ± 5 %, see README)
+    assert 1300 <= recs[-1]["mass_kg"] <= 2600
+
+
+def test_malformed_lines_are_counted_and_skipped(synth_log, tmp_path, capsys) -> None:
+    path, _ = synth_log
+    lines = path.read_text().splitlines()
+    lines[100] = "this is not a frame"
+    lines[200] = lines[200].replace("#", "#XYZ")
+    lines.insert(300, "(12.5) can0")
+    bad = tmp_path / "bad.log"
+    bad.write_text("\n".join(lines) + "\n")
+    assert main(["replay", str(bad), "--jsonl", str(tmp_path / "o.jsonl")]) == 0
+    err = capsys.readouterr().err
+    assert "3 malformed lines skipped" in err
+    assert "Traceback" not in err
+
+
+def test_plot_is_written(synth_log, tmp_path, capsys) -> None:
+    pytest.importorskip("matplotlib")
+    path, _ = synth_log
+    png = tmp_path / "m.png"
+    assert main(["replay", str(path), "--jsonl", str(tmp_path / "o"), "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rls_estimator_option(synth_log, tmp_path, capsys) -> None:
+    path, d = synth_log
+    out = tmp_path / "rls.jsonl"
+    assert main(["replay", str(path), "--estimator", "rls", "--jsonl", str(out)]) == 0
+    assert _lines(out.read_text())[-1]["mass_kg"] == pytest.approx(d.mass_kg, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["replay", "/nonexistent/x.log"], "/nonexistent/x.log: no such file"),
+        (["replay", "{tmp}/x.unknownfmt"], "unknown log format '.unknownfmt'"),
+        (["replay", str(RAV4_LOG)], "none of the 53800 frames is a configured input"),
+        (
+            ["replay", str(RAV4_LOG), "--config", "{tmp}/none.yaml"],
+            "none.yaml:(file): no such file",
+        ),
+        (
+            ["replay", str(RAV4_LOG), "--config", "{tmp}/bad.yaml"],
+            "bad.yaml:vehicle.wheel_radius_m",
+        ),
+    ],
+)
+def test_user_errors_exit_2_with_one_clear_line(tmp_path, capsys, args, words) -> None:
+    (tmp_path / "x.unknownfmt").write_text("x")
+    doc = default_doc()
+    doc["vehicle"]["wheel_radius_m"] = -1
+    write_config(tmp_path, doc, "bad.yaml")
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert words in err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_console_script_has_no_traceback_on_a_binary_garbage_log(tmp_path) -> None:
+    junk = tmp_path / "junk.log"
+    junk.write_bytes(bytes(range(256)) * 40)
+    r = subprocess.run(
+        [sys.executable, "-m", "canmass", "replay", str(junk)], capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert "none of the 0 frames" in r.stderr
