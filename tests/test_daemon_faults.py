@@ -198,3 +198,27 @@ def test_timestamps_jumping_and_going_back_pass_through(rig) -> None:
     # the publish time base follows the newest frame, so polls track the data
     assert p.polls[-1] == pytest.approx(p.fed[-1], abs=0.2)
     assert r.daemon.counters["core_errors"] == 0
+
+
+def test_jsonl_that_cannot_be_opened_fails_the_start(rig, tmp_path, caplog) -> None:
+    r = rig()
+    r.daemon.opts.jsonl_path = tmp_path  # a directory
+    with caplog.at_level(logging.ERROR):
+        assert r.daemon.run() == 1
+    assert "cannot open" in caplog.text and r.factory.attempts == 0
+
+
+def test_jsonl_write_errors_are_counted_and_publishing_goes_on(rig) -> None:
+    class Full:
+        def write(self, _text: str) -> int:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def close(self) -> None:
+            pass
+
+    r = rig()
+    r.start()
+    r.daemon._jsonl = Full()  # type: ignore[assignment]
+    r.run(2.5)
+    assert r.daemon.counters["jsonl_errors"] == 3
+    assert len(r.published()) == 3

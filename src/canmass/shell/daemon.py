@@ -42,6 +42,10 @@ log = logging.getLogger(__name__)
 TX_FULL_FAULT_AFTER = 3
 
 
+class StartError(Exception):
+    """The daemon cannot start: the bus or the jsonl file cannot be opened."""
+
+
 class PipelineLike(Protocol):
     """The part of ``canmass.core.pipeline.Pipeline`` the daemon drives."""
 
@@ -115,6 +119,7 @@ class Daemon:
             "state_saves": 0,
             "state_errors": 0,
             "watchdog": 0,
+            "jsonl_errors": 0,
         }
         self._last_rx_ts: float | None = None
         self._last_rx_mono = 0.0
@@ -200,16 +205,29 @@ class Daemon:
         return True
 
     def start(self) -> None:
-        """Open the bus (raises if it cannot), restore state, announce READY."""
+        """Restore state, open the jsonl file and the bus, announce READY.
+
+        Raises ``StartError`` (with a one-line reason) when the jsonl file or the bus cannot be
+        opened.
+        """
         self.restore_state()
-        self.bus.open()
+        if self.opts.jsonl_path is not None:
+            try:
+                self._jsonl = open(self.opts.jsonl_path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
+            except OSError as e:
+                raise StartError(f"cannot open {self.opts.jsonl_path}: {e.strerror or e}") from e
+        try:
+            self.bus.open()
+        except Exception as e:
+            if self._jsonl is not None:
+                self._jsonl.close()
+                self._jsonl = None
+            raise StartError(f"cannot open the bus: {describe(e)}") from e
         log.info(
             "bus open: %s, kernel filters for %d ids",
             self.bus.channel_info,
             len(self.bus.can_filters),
         )
-        if self.opts.jsonl_path is not None:
-            self._jsonl = open(self.opts.jsonl_path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
         now = self.clock()
         self._started_mono = now
         self._next_publish = self._publish_t0 = now
@@ -244,10 +262,8 @@ class Daemon:
         """Start, loop until ``stop()``, finish. Returns 0, or 1 when the bus cannot be opened."""
         try:
             self.start()
-        except Exception as e:
-            log.error("cannot open the bus: %s", describe(e))
-            if self._jsonl is not None:
-                self._jsonl.close()
+        except StartError as e:
+            log.error("%s", e)
             return 1
         try:
             while not self.stop_requested:
@@ -417,7 +433,15 @@ class Daemon:
                 fault=self.fault.value if self.fault else None,
                 rx_frames=self.counters["rx_frames"],
             )
-            self._jsonl.write(json.dumps(rec, allow_nan=False) + "\n")
+            try:
+                self._jsonl.write(json.dumps(rec, allow_nan=False) + "\n")
+            except (OSError, ValueError) as e:  # disk full, NaN: the bus output matters more
+                self.counters["jsonl_errors"] += 1
+                if (
+                    self.counters["jsonl_errors"] in (1, 100)
+                    or self.counters["jsonl_errors"] % 10000 == 0
+                ):
+                    log.error("writing %s failed: %s", self.opts.jsonl_path, e)
         self._update_status_line(published, mono)
         return published
 
