@@ -37,7 +37,8 @@ def format_line(rec: dict[str, Any]) -> str:
     std_text = f" ± {std:6.1f} kg" if std is not None else ""
     counter = rec["counter"]
     ctr = f"  counter {counter:2d}" if counter is not None else ""
-    return f"{rec['t']:.3f}  {rec['status']:<12} {rec['mass_kg']:8.1f} kg{std_text}{ctr}"
+    status = rec["status"] or "-"
+    return f"{rec['t']:.3f}  {status:<12} {rec['mass_kg']:8.1f} kg{std_text}{ctr}"
 
 
 def main(args: argparse.Namespace) -> int:

@@ -136,11 +136,13 @@ class OutputCodec:
     def decode(self, frame: Any) -> dict[str, Any]:
         """Decode a received output frame into ``{mass_kg, mass_std_kg, status, counter}``."""
         raw = self.message.decode(bytes(frame.data), decode_choices=False, scaling=True)
-        status_raw = int(raw.get(STATUS, int(Status.NO_DATA)))
-        try:
-            status_name = Status(status_raw).name
-        except ValueError:
-            status_name = f"UNKNOWN_{status_raw}"
+        status_name: str | None = None
+        if STATUS in raw:
+            status_raw = int(raw[STATUS])
+            try:
+                status_name = Status(status_raw).name
+            except ValueError:
+                status_name = f"UNKNOWN_{status_raw}"
         return {
             "t": float(frame.timestamp),
             "mass_kg": float(raw[MASS]),
