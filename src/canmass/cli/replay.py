@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
 import sys
@@ -128,17 +129,14 @@ def main(args: argparse.Namespace) -> int:
         series.append((est.t, est.mass_kg, est.mass_std_kg, est.status.name))
 
     try:
-        batch: list[Any] = []
-        for msg in log:
-            batch.append(msg)
-            if len(batch) >= BATCH:
-                for est in pipe.feed(batch):
-                    emit(est)
-                batch = []
-                progress.show(log.progress(), pipe.last_data_ts)
-        if batch:
-            for est in pipe.feed(batch):
+        frames = iter(log)
+        while True:
+            before = pipe.counters["frames"]
+            for est in pipe.feed(itertools.islice(frames, BATCH)):
                 emit(est)
+            if pipe.counters["frames"] - before < BATCH:
+                break
+            progress.show(log.progress(), pipe.last_data_ts)
         progress.close()
         final = pipe.finish()
         if pipe.counters["decoded"] == 0:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from can.io.canutils import CanutilsLogReader
 from can.io.generic import TextIOMessageReader
 from can.io.player import MESSAGE_READERS
 
@@ -114,22 +115,42 @@ class TolerantLog:
             return None
 
     def __iter__(self) -> Iterator[can.Message]:
+        if not self.text:
+            return self._binary()
+        if self.cls is CanutilsLogReader:
+            return self._stateless()
+        return self._text()
+
+    def _stateless(self) -> Iterator[can.Message]:
+        """candump -L: no header, so a restart needs no replay and no line proxy (fast path)."""
+        f = self._open()
+        stats = self.stats
         try:
-            if self.text:
-                yield from self._text()
-            else:
-                yield from self._binary()
+            while True:
+                try:
+                    for msg in self.cls(f):
+                        stats.frames += 1
+                        yield msg
+                    return
+                except (EOFError, gzip.BadGzipFile) as e:
+                    stats.truncated = True
+                    stats.note(f"after frame {stats.frames}", f"file ends in damage: {e}")
+                    return
+                except Exception as e:
+                    stats.note(f"after frame {stats.frames}", f"{type(e).__name__}: {e}")
         except OSError as e:
             raise LogError(f"{self.path}: cannot read: {e.strerror or e}") from None
+        finally:
+            f.close()
 
-    def _open_text(self) -> Any:
+    def _open(self) -> Any:
         raw = open(self.path, "rb")  # noqa: SIM115 - closed in _text
         self._raw = raw
         src: Any = gzip.GzipFile(fileobj=raw, mode="rb") if self.gz else raw
         return io.TextIOWrapper(src, encoding="utf-8", errors="replace", newline=None)
 
     def _text(self) -> Iterator[can.Message]:
-        f = self._open_text()
+        f = self._open()
         try:
             header: list[str] | None = None
             feed = _LineFeed(f)
@@ -157,6 +178,8 @@ class TolerantLog:
                         header = []
                         feed.record = None
                     feed = _LineFeed(f, head=header, lines=feed.lines)
+        except OSError as e:
+            raise LogError(f"{self.path}: cannot read: {e.strerror or e}") from None
         finally:
             f.close()
 
