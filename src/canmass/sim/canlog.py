@@ -258,20 +258,29 @@ def cycle_time_s(msg: cantools.database.Message, roles: set[str]) -> float:
     return DEFAULT_CYCLE_S["fast"]
 
 
+def _rng(*keys: int) -> np.random.Generator:
+    return np.random.default_rng([int(k) for k in keys])
+
+
 def frame_times(
-    rng: np.random.Generator, period: float, duration: float, loss: float = LOSS_PROBABILITY
-) -> np.ndarray:
-    """Send times of one periodic message: phase, clock drift, jitter, lost frames."""
-    phase = float(rng.uniform(0.0, period))
-    drift = float(rng.normal(0.0, 30e-6))
+    seed: int, key: int, period: float, duration: float, loss: float = LOSS_PROBABILITY
+) -> tuple[np.ndarray, float]:
+    """Send times of one periodic message (phase, clock drift, jitter, lost frames), and the
+    sampling latency of its ECU. Each random quantity has its own stream, so the frames of a
+    shorter drive are the first frames of a longer one."""
+    r0 = _rng(seed, key, 1)
+    phase = float(r0.uniform(0.0, period))
+    drift = float(r0.normal(0.0, 30e-6))
+    latency = float(r0.uniform(5e-4, 2e-3))
     n = int((duration - phase) / (period * (1 + drift))) + 1
     k = np.arange(max(n, 0))
-    jitter = rng.uniform(0.0, 3e-4, size=len(k))
-    busy = rng.random(len(k)) < 0.02
-    jitter[busy] += rng.uniform(0.0, min(2e-3, 0.4 * period), size=int(busy.sum()))
+    jitter = _rng(seed, key, 2).uniform(0.0, 3e-4, size=len(k))
+    busy = _rng(seed, key, 3).random(len(k)) < 0.02
+    extra = _rng(seed, key, 4).uniform(0.0, min(2e-3, 0.4 * period), size=len(k))
+    jitter = jitter + np.where(busy, extra, 0.0)
     t = phase + k * period * (1 + drift) + jitter
-    keep = (t < duration) & (rng.random(len(k)) >= loss)
-    return t[keep]
+    keep = (t < duration) & (_rng(seed, key, 5).random(len(k)) >= loss)
+    return t[keep], latency
 
 
 def encode_drive(
@@ -286,7 +295,6 @@ def encode_drive(
     channel: str = "can0",
 ) -> tuple[Frames, dict[str, float]]:
     """Sample and encode ``drive`` into CAN frames; returns them and each message's period."""
-    rng = np.random.default_rng([seed, 0xCA2])
     duration = float(len(drive.t)) * DT
     by_name = {m.name: m for m in db.messages}
     per_msg: dict[str, list[tuple[str, object]]] = {}
@@ -304,8 +312,7 @@ def encode_drive(
         roles = {r for r, _ in configured}
         period = cycle_time_s(msg, roles)
         periods[name] = period
-        t = frame_times(rng, period, duration, loss)
-        latency = float(rng.uniform(5e-4, 2e-3))
+        t, latency = frame_times(seed, msg.frame_id, period, duration, loss)
         j = np.clip(((t - latency) / DT).astype(np.int64), 0, len(drive.t) - 1)
         n = len(t)
         raw: dict[str, np.ndarray] = {}
@@ -316,7 +323,7 @@ def encode_drive(
                 if sig.maximum is not None:
                     top = min(top, max(0, round((sig.maximum - sig.offset) / sig.scale)))
                 raw[sig.name] = np.arange(n, dtype=np.int64) % (top + 1)
-        for role, src in configured:
+        for i_src, (role, src) in enumerate(configured):
             try:
                 sig = msg.get_signal_by_name(src.signal)  # type: ignore[attr-defined]
             except KeyError:
@@ -328,7 +335,7 @@ def encode_drive(
             si = cache[role][j]
             std = cfg.noise(role) * noise_scale
             if std > 0 and role not in UNITLESS_ROLES:
-                noisy = si + rng.normal(0.0, std, size=n)
+                noisy = si + _rng(seed, msg.frame_id, 10 + i_src).normal(0.0, std, size=n)
                 # speed sensors read exactly zero at standstill
                 si = np.where(si == 0.0, 0.0, noisy) if role in _SPEED_ROLES else noisy
             gain, bias = si_to_dbc(src.unit, sig, role, src.scale, src.offset)  # type: ignore[attr-defined]

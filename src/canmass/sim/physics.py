@@ -30,6 +30,7 @@ from canmass.sim.road import DS_M, Road, curvature_ahead, make_road, make_wind
 
 DT = 1e-3  #: integration step, s (1 kHz)
 SUB = 10  #: integration steps per driver/powertrain decision (100 Hz)
+HORIZON_S = 1200.0  #: road and wind are drawn for at least this long (prefix-stable drives)
 RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
 
 # drive states recorded per 10 ms decision
@@ -190,7 +191,11 @@ def _choose_gear(pt: Powertrain, v: float, r: float, target_rpm: float) -> int:
 
 def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     """Integrate one drive; deterministic for a given config and spec."""
-    rng = np.random.default_rng(spec.seed)
+    # independent streams, so a shorter drive is the beginning of a longer one (same seed)
+    rng_par = np.random.default_rng([spec.seed, 1])
+    rng_road = np.random.default_rng([spec.seed, 2])
+    rng_wind = np.random.default_rng([spec.seed, 3])
+    rng = np.random.default_rng([spec.seed, 4])  # the driver
     prof = spec.profile
     veh = cfg.vehicle
     pt = Powertrain.from_config(cfg)
@@ -199,20 +204,30 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     area = veh.frontal_area_m2
     dist = spec.disturbances
 
-    f_r = spec.f_r if spec.f_r is not None else float(rng.uniform(0.010, 0.013))
-    c_x = spec.c_x if spec.c_x is not None else float(rng.uniform(0.29, 0.35))
-    accel_bias = float(rng.normal(0.0, 0.02)) if dist else 0.0
+    f_r = float(rng_par.uniform(0.010, 0.013))
+    c_x = float(rng_par.uniform(0.29, 0.35))
+    f_r = spec.f_r if spec.f_r is not None else f_r
+    c_x = spec.c_x if spec.c_x is not None else c_x
+    accel_bias = float(rng_par.normal(0.0, 0.02))
+    accel_bias = accel_bias if dist else 0.0
+    temp_k = float(rng_par.uniform(275.0, 305.0))
+    p0 = float(rng_par.uniform(95_000.0, 102_500.0))
 
     n_steps = round(spec.duration_s / (DT * SUB))
     n = n_steps * SUB
-    length = prof.v_range_kmh[1] / 3.6 * 1.15 * spec.duration_s + 3000.0
+    horizon = max(spec.duration_s, HORIZON_S)
+    length = prof.v_range_kmh[1] / 3.6 * 1.15 * horizon + 3000.0
     road = make_road(
-        rng, length, grade_max=spec.grade_max, r_min_m=prof.r_bend_m[0], r_max_m=prof.r_bend_m[1]
+        rng_road,
+        length,
+        grade_max=spec.grade_max,
+        r_min_m=prof.r_bend_m[0],
+        r_max_m=prof.r_bend_m[1],
     )
     # the driver looks ahead far enough to slow down at his usual deceleration
     lookahead = (prof.v_range_kmh[1] / 3.6) ** 2 / (2 * min(1.0, -prof.a_min)) + 50
     k_ahead = curvature_ahead(road, lookahead_m=min(lookahead, 600.0))
-    gust, w_steady, w_dir = make_wind(rng, n + 1, DT)
+    gust, w_steady, w_dir = make_wind(rng_wind, max(n, round(horizon / DT)) + 1, DT)
     heading = np.cumsum(road.curvature) * DS_M
     if dist:
         w_road = w_steady * np.cos(heading - w_dir)
@@ -221,8 +236,6 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         w_road = np.zeros_like(heading)
     ambient = cfg.has("ambient_temperature") or cfg.has("ambient_pressure")
     if ambient:
-        temp_k = float(rng.uniform(275.0, 305.0))
-        p0 = float(rng.uniform(95_000.0, 102_500.0))
         pressure_s = p0 * np.exp(-road.elevation_m / 8434.0)
     else:
         temp_k = cfg.environment.air_temperature_k
@@ -472,9 +485,8 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
                     fd = 0.0
                     g_sig = 0
                     j_rot = pt.inertia_open_kgm2
-                    fb = max(0.0, -f_need) if brake_on else 0.0
-                    if fb > 0.0:
-                        brake_on = True
+                    fb = max(0.0, -f_need)  # the brake takes over from the engine drag
+                    brake_on = fb > 0.0
                 if stopping and v <= 0.0:
                     state = STOP
                 # gear changes
