@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from canmass.config import FORCE_MODELS, load_config
-from canmass.dbc import load_dbc
+from canmass.dbc import load_config_dbc
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "config" / "examples").glob("*.yaml"))
@@ -23,7 +23,7 @@ EXPECTED = {
 def _bind(cfg):  # type: ignore[no-untyped-def]
     from canmass.core.decode import bind
 
-    loaded = load_dbc(cfg.dbc)
+    loaded = load_config_dbc(cfg)
     return loaded, *bind(cfg, loaded.db)
 
 
@@ -50,6 +50,9 @@ def test_example_loads_and_binds_without_errors(path: Path) -> None:
     assert set(FORCE_MODELS[model]) <= bound
     for role in lacking:
         assert role not in cfg.signals
+    # the output message comes from canmass.dbc and binds (no output.message warning)
+    assert cfg.output.dbc is not None
+    assert not [p for p in problems if p.key == "output.message"]
     # every warning names the config or the DBC with a key or line
     for w in [str(p) for p in problems] + loaded.warnings:
         assert ":" in w and "Traceback" not in w

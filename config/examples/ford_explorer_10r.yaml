@@ -64,3 +64,8 @@ noise_std:
 
 estimator:
   method: tls
+
+output:                          # this car's DBC has no MassEstimate: take it from canmass.dbc
+  message: MassEstimate
+  dbc: canmass
+  frame_id: 0x690                # 0x6A0 is a PCM diagnostic response on this bus

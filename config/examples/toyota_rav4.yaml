@@ -92,3 +92,7 @@ estimator:
   outlier_band_sigma: 2.5
   outlier_passes: 5
   valid_rel_std: 0.01
+
+output:                          # this car's DBC has no MassEstimate: take it from canmass.dbc
+  message: MassEstimate
+  dbc: canmass

@@ -66,3 +66,7 @@ noise_std:
 
 estimator:
   method: tls
+
+output:                          # this car's DBC has no MassEstimate: take it from canmass.dbc
+  message: MassEstimate
+  dbc: canmass

@@ -169,6 +169,12 @@ class EstimatorSettings:
 class OutputSettings:
     message: str = "MassEstimate"
     period_s: float = 1.0
+    #: where the output message is defined when the vehicle DBC lacks it: ``opendbc:NAME`` or an
+    #: absolute path (YAML: a path relative to the config, or ``canmass`` for the bundled
+    #: canmass.dbc); None: the vehicle DBC (see ``canmass.dbc.load_config_dbc``)
+    dbc: str | None = None
+    #: the output message's frame id when the one in its DBC is taken on this bus (None: keep)
+    frame_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -513,9 +519,26 @@ def parse_config(data: Any, path: Path) -> Config:
     if not isinstance(msg, str) or not msg:
         r.err("output.message", f"must be a message name, got {msg!r}")
         msg = "MassEstimate"
+    out_dbc = o_m.get("dbc")
+    if out_dbc is not None:
+        if not isinstance(out_dbc, str) or not out_dbc:
+            r.err("output.dbc", f"must be a DBC path, opendbc:NAME or 'canmass', got {out_dbc!r}")
+            out_dbc = None
+        elif out_dbc == "canmass":
+            out_dbc = str(default_dbc_path())
+        elif not out_dbc.startswith("opendbc:"):
+            out_dbc = str((path.parent / out_dbc).resolve())
+    out_id = o_m.get("frame_id")
+    if out_id is not None and (
+        isinstance(out_id, bool) or not isinstance(out_id, int) or not 0 <= out_id < 1 << 29
+    ):
+        r.err("output.frame_id", f"must be a CAN id (0 .. 0x1FFFFFFF), got {out_id!r}")
+        out_id = None
     out = OutputSettings(
         message=msg,
         period_s=r.number(o_m, "period_s", "output", 1.0, lo=0.01, hi=3600.0, open_lo=True) or 1.0,
+        dbc=out_dbc,
+        frame_id=out_id,
     )
 
     timeouts: dict[str, float] = {}

@@ -18,12 +18,17 @@ Repairs never add or remove lines, so every line number refers to the file as th
 
 from __future__ import annotations
 
+import copy
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cantools
 import cantools.database
+
+if TYPE_CHECKING:
+    from canmass.config import Config
 
 
 class DbcError(Exception):
@@ -294,6 +299,54 @@ def load_dbc(ref: str | Path) -> LoadedDbc:
         warnings.append(fmt(None, "warning: the DBC defines no messages"))
     _no_range_for_zero_zero(db)
     return LoadedDbc(db, src.path, warnings)
+
+
+def load_config_dbc(cfg: Config) -> LoadedDbc:
+    """The vehicle DBC of ``cfg``, with the output message taken from ``cfg.output.dbc`` when
+    the config names one (a vehicle DBC from the field has no ``MassEstimate``), moved to
+    ``cfg.output.frame_id`` when that is set.
+
+    Raises ``DbcError`` when that DBC lacks the message or its frame id (or name) is already
+    used by another message of the vehicle DBC.
+    """
+    loaded = load_dbc(cfg.dbc)
+    ref = cfg.output.dbc
+    new_id = cfg.output.frame_id
+    if ref is None and new_id is None:
+        return loaded
+    out = load_dbc(ref) if ref is not None else loaded
+    ref = ref if ref is not None else cfg.dbc
+    name = cfg.output.message
+    try:
+        msg = out.db.get_message_by_name(name)
+    except KeyError:
+        raise DbcError(ref, None, f"no message {name!r} (output.message of {cfg.path})") from None
+    db = loaded.db
+    if new_id is not None and new_id != msg.frame_id:
+        if out is loaded:
+            db.messages.remove(msg)
+        msg = copy.deepcopy(msg)
+        msg.frame_id = new_id
+        msg.is_extended_frame = new_id > 0x7FF
+    elif out is loaded:
+        return loaded
+    for other in db.messages:
+        if other.frame_id == msg.frame_id and other.is_extended_frame == msg.is_extended_frame:
+            if other.name == msg.name and other.signal_tree == msg.signal_tree:
+                return loaded  # the vehicle DBC already has this very message
+            raise DbcError(
+                ref,
+                None,
+                f"output message {name} (0x{msg.frame_id:X}) collides with {other.name} of "
+                f"{cfg.dbc}: set output.frame_id in {cfg.path.name} to a free id",
+            )
+        if other.name == msg.name:
+            raise DbcError(
+                ref, None, f"output message {name}: {cfg.dbc} has another message of that name"
+            )
+    db.messages.append(msg)
+    db.refresh()
+    return LoadedDbc(db, loaded.path, loaded.warnings + out.warnings)
 
 
 def _no_range_for_zero_zero(db: cantools.database.Database) -> None:
