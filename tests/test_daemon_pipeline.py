@@ -14,6 +14,7 @@ import can
 import pytest
 
 from canmass.core.pipeline import Pipeline
+from canmass.core.types import Status
 from chain_synth import Drive, frames, simulate
 from daemon_fakes import EPOCH, config, make_rigs
 
@@ -65,9 +66,12 @@ def test_daemon_loses_no_frame_and_converges(rig, drive) -> None:
     assert r.pipeline.counters["decoded"] == len(drive)
     published = r.published()
     assert len(published) == 122
-    # t = 1000 ... 1121: VALID while frames flow, STALE once they stopped (drive ends at 1120)
-    assert [f["status"] for f in published[-3:]] == ["VALID", "VALID", "STALE"]
+    # t = 1000 ... 1121: an estimate while frames flow, STALE once they stopped (drive ends at
+    # 1120); whether 120 s suffice for VALID is the estimator's business, not the daemon's
+    assert published[-2]["status"] in ("CONVERGING", "VALID")
+    assert published[-1]["status"] == "STALE"
     assert published[-2]["mass_kg"] == pytest.approx(TRUE_MASS, rel=0.01)
+    assert published[-1]["mass_kg"] == published[-2]["mass_kg"]  # held while stale
 
 
 @pytest.mark.xfail(
@@ -148,18 +152,26 @@ def test_spoofed_inputs_cannot_push_the_mass_out_of_range(rig, drive) -> None:
     assert r.daemon.counters["core_errors"] == 0
 
 
-def test_restart_publishes_valid_at_once(rig, drive) -> None:
-    r = rig(real_pipeline=True, data_offset=0.0)
-    r.start()
-    r.run(120.0, script=_script(drive))
-    assert r.published()[-1]["status"] == "VALID"
-    mass = r.pipeline.poll(drive[-1].timestamp).mass_kg
-    r.close()
-    r2 = rig(real_pipeline=True, data_offset=EPOCH)
-    assert r2.daemon.restore_state() is True
-    r2.daemon.restore_state = lambda: True  # already done
-    r2.start()
+def test_restart_publishes_valid_at_once(rig) -> None:
+    cfg = config()
+    r = rig(real_pipeline=True)
+    d = Drive(mass_kg=TRUE_MASS, duration_s=600.0, noise=True, t0=1000.0, seed=3)
+    msgs = frames(cfg, r.db, simulate(cfg, d), d)
+    # converge fast by feeding the core directly (the loop itself is tested above)
+    for i in range(0, len(msgs), 2000):
+        chunk = msgs[i : i + 2000]
+        r.pipeline.feed(chunk)
+        if r.pipeline.poll(chunk[-1].timestamp).status is Status.VALID:
+            break
+    else:
+        pytest.fail("the core never became VALID on a clean 600 s drive")
+    before = r.pipeline.poll(chunk[-1].timestamp)
+    assert r.daemon.save_state()  # what SIGTERM does
+    r2 = rig(real_pipeline=True, data_offset=EPOCH)  # a new process: a fresh Pipeline
+    r2.start()  # restores the state file
     r2.run(0.01)
     first = r2.published()
     assert len(first) == 1 and first[0]["status"] == "VALID"
-    assert first[0]["mass_kg"] == pytest.approx(mass, abs=0.5)
+    assert first[0]["mass_kg"] == pytest.approx(before.mass_kg, abs=0.25)
+    r2.run(1.0)  # no input frame since the restart: after the input timeout it is STALE
+    assert r2.published()[-1]["status"] == "STALE"

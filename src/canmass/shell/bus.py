@@ -156,6 +156,10 @@ class ManagedBus:
             return True
         if now < self.next_attempt:
             return False
+        # python-can logs an ERROR of its own for every failed open; one line per attempt is ours
+        quiet = logging.getLogger("can.interfaces.socketcan.socketcan")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
         try:
             self.open()
         except Exception as e:
@@ -168,6 +172,8 @@ class ManagedBus:
                 delay,
             )
             return False
+        finally:
+            quiet.setLevel(level)
         self.reopens += 1
         self.backoff.reset()
         return True
