@@ -77,8 +77,8 @@ def test_daemon_loses_no_frame_and_converges(rig, drive) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason="core: Pipeline.poll(now) between feeds changes later estimates (block boundaries "
-    "follow the poll times; e.g. batches of 100 frames + a poll every 0.3 s: 2040.06 kg vs "
-    "2038.72 kg without polls) - reported to the chain helper",
+    "follow the poll times: batches of 100 frames + a poll every 0.3 s end ~1.3 kg away from the "
+    "same frames without polls, 120 s drive) - reported to the chain helper",
 )
 def test_daemon_estimates_like_a_direct_replay(rig, drive) -> None:
     r = _live(rig, drive)
