@@ -67,11 +67,9 @@ def simulate(cfg: Config, drive: Drive, rate_hz: float = 100.0) -> dict[str, np.
     if drive.brakes:
         brake[force < -200] = 1.0
     force_drive = np.where(brake > 0, 0.0, force)  # the brakes take the rest
-    torque = (
-        force_drive
-        * veh.wheel_radius_m
-        / (ratios[gear - 1] * veh.final_drive_ratio * veh.drivetrain_efficiency)
-    )
+    eta = veh.drivetrain_efficiency
+    eff = np.where(force_drive >= 0, 1.0 / eta, eta)  # overrun: the losses add to the drag
+    torque = force_drive * veh.wheel_radius_m * eff / (ratios[gear - 1] * veh.final_drive_ratio)
     return {
         "t": t + drive.t0,
         "v": v,

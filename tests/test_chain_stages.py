@@ -333,3 +333,13 @@ def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
         k for k in range(0, 300, 10) if not (100 <= k <= 110 or 200 <= k <= 210)
     ]
     assert st.excluded_by == {"slip": 1, "cornering": 1}
+
+
+def test_overrun_torque_divides_by_the_efficiency() -> None:
+    """Negative torque (engine braking, recuperation): the losses add, F = T·i/(η·r)."""
+    f = tractive_force_clutch(np.array([-20.0, 20.0]), np.array([2.0, 2.0]), 3.0, 0.9, 0.3)
+    np.testing.assert_allclose(f, [-20 * 6 / (0.9 * 0.3), 20 * 6 * 0.9 / 0.3])
+    m = tractive_force_motor(np.array([-50.0]), 9.0, 0.95, 0.33)
+    assert m[0] == pytest.approx(-50 * 9 / (0.95 * 0.33))
+    e = tractive_force_engine_power(np.array([-10.0]), np.array([200.0]), np.array([20.0]), 0.9, 2)
+    assert e[0] == pytest.approx(-10 * 200 / (0.9 * 20))

@@ -30,23 +30,30 @@ EV_SHIFT = 16
 EV_LOW_SPEED = 32  #: engine_power model: v too small to divide by
 
 
+def drivetrain_efficiency(power_sign: np.ndarray, eta: float) -> np.ndarray:
+    """Losses of the drivetrain model behind eq. (11)'s F: η while the engine drives the wheels,
+    1/η on overrun (negative torque: the wheels drive the engine, the losses add to its drag)."""
+    return np.where(power_sign >= 0, eta, 1.0 / eta)
+
+
 def tractive_force_clutch(
     torque: np.ndarray, gear_ratio: np.ndarray, final_drive: float, eta: float, radius: float
 ) -> np.ndarray:
     """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn."""
-    return torque * gear_ratio * final_drive * eta / radius
+    return torque * gear_ratio * final_drive * drivetrain_efficiency(torque, eta) / radius
 
 
 def tractive_force_engine_power(
     torque: np.ndarray, omega: np.ndarray, v: np.ndarray, eta: float, v_floor: float
 ) -> np.ndarray:
     """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``."""
-    return eta * torque * omega / np.maximum(np.abs(v), v_floor)
+    power = torque * omega
+    return drivetrain_efficiency(power, eta) * power / np.maximum(np.abs(v), v_floor)
 
 
 def tractive_force_motor(torque: np.ndarray, ratio: float, eta: float, radius: float) -> np.ndarray:
-    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn."""
-    return torque * ratio * eta / radius
+    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn (1/η recuperating)."""
+    return torque * ratio * drivetrain_efficiency(torque, eta) / radius
 
 
 def rotating_mass(inertia_kgm2: np.ndarray | float, radius: float) -> np.ndarray | float:
