@@ -1,7 +1,11 @@
 """Each example config drives the simulator in its own car's DBC; replaying finds the mass.
 
 The simulator encodes a 180 s high-dynamics drive with the example's DBC and roles (scales,
-offsets, units as configured); the chain reads it back through the same config.
+offsets, units as configured); the chain reads it back through the same config. The drive has
+sensor noise, grades, shifts and braking but no wind, gusts, bends or wheel spin: those are forces
+the model lacks, and what they cost is the estimator's accuracy, the same for every car (with them
+the default config scatters by about ±2-3 % at 180 s); what this test checks is that each car's
+signals, scales, offsets, units and codings carry the physics through unchanged.
 """
 
 from __future__ import annotations
