@@ -58,13 +58,20 @@ def test_honda_signal_comment_without_signal_name_is_dropped() -> None:
     assert msg.get_signal_by_name("CAR_GAS").comment == "kept: a proper signal comment"
 
 
-def test_val_for_missing_signal_or_message_is_dropped() -> None:
+def test_val_and_sig_valtype_for_missing_signal_or_message_are_dropped() -> None:
     p = DATA / "val_missing_signal.dbc"
     d = load_dbc(p)
     lines = _warning_lines(d.warnings, p)
-    assert [_line(p, n).split()[2] for n in lines] == ["ACM_VehicleHoldRequired", "GHOST"]
+    assert [_line(p, n).split()[2] for n in lines] == [
+        "ACM_VehicleHoldRequired",
+        "GHOST",
+        "GhostFloat",
+    ]
     assert "signal the DBC does not define" in d.warnings[0]
     assert "message the DBC does not define" in d.warnings[1]
+    assert d.warnings[2].endswith(
+        "SIG_VALTYPE_ 352 GhostFloat names a signal the DBC does not define; dropped"
+    )
     sig = d.db.get_message_by_frame_id(352).get_signal_by_name("ACM_Status")
     assert dict(sig.choices) == {0: "OFF", 1: "ON"}
 
