@@ -31,7 +31,7 @@ import can
 
 from canmass.config import load_config
 from canmass.core.pipeline import Pipeline
-from canmass.dbc import load_dbc
+from canmass.dbc import load_config_dbc
 from canmass.shell.bus import ManagedBus
 from canmass.shell.daemon import Daemon, DaemonOptions
 from canmass.shell.output import OutputCodec
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
+    db = load_config_dbc(cfg).db
     sim = simulate(cfg, mass_kg=2038.0, profile="low", duration_s=args.seconds, db=db)
     probe = Pipeline(cfg, db)
     ids, filters = probe.ids, probe.can_filters()

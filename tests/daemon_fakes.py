@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from canmass.config import Config, OutputSettings, load_config
+from canmass.config import Config, load_config
 from canmass.core.types import Estimate, Status
 from canmass.dbc import load_dbc
 from canmass.shell.bus import Backoff, ManagedBus
@@ -198,7 +198,7 @@ class FakePipeline:
 def config(period_s: float = 1.0) -> Config:
     """The bundled default config with another output period."""
     cfg = load_config(None)
-    return replace(cfg, output=OutputSettings(message=cfg.output.message, period_s=period_s))
+    return replace(cfg, output=replace(cfg.output, period_s=period_s))
 
 
 def frame(arb: int, ts: float, data: bytes = bytes(8), **kw: Any) -> can.Message:

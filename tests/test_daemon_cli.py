@@ -206,3 +206,35 @@ def test_listen_human_lines_and_timeout_exit_1() -> None:
     assert rc == 1  # only one of the two frames came
     line = buf.getvalue().strip()
     assert "VALID" in line and "2000.0 kg" in line and "±" in line
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "config" / "examples").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("cfg_path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+def test_run_builds_for_every_example_config(cfg_path: Path, tmp_path: Path) -> None:
+    """Config + vehicle DBC (+ borrowed MassEstimate) + pipeline + codec, without opening a bus."""
+    from canmass.cli import build_parser
+    from canmass.cli.run import build
+
+    args = build_parser().parse_args(
+        ["run", "--config", str(cfg_path), "--state", str(tmp_path / "s.json"), "-i", "virtual"]
+    )
+    daemon = build(args)
+    assert daemon.bus.can_filters == daemon.pipeline.can_filters()
+    assert {f["can_id"] for f in daemon.bus.can_filters} == set(daemon.pipeline.ids)
+    assert daemon.codec.arbitration_id not in daemon.pipeline.ids
+    assert daemon.codec.message.name == daemon.cfg.output.message
+
+
+def test_signals_that_do_not_bind_are_exit_2(tmp_path: Path) -> None:
+    cfg = tmp_path / "bad.yaml"
+    default = Path(__file__).resolve().parents[1] / "config" / "canmass.yaml"
+    text = default.read_text().replace("signal: ClutchTorque", "signal: NoSuchSignal")
+    cfg.write_text(
+        text.replace("../dbc/canmass.dbc", str(default.parent.parent / "dbc" / "canmass.dbc"))
+    )
+    proc = _canmass("run", "--config", str(cfg), "-i", "virtual", "-c", "x")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert "NoSuchSignal" in err and "Traceback" not in err

@@ -43,7 +43,7 @@ def format_line(rec: dict[str, Any]) -> str:
 
 def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError, load_config
-    from canmass.dbc import DbcError, load_dbc
+    from canmass.dbc import DbcError, load_config_dbc
     from canmass.shell.bus import describe, namespace_factory
     from canmass.shell.output import OutputCodec, OutputError
 
@@ -55,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     try:
         cfg = load_config(args.config)
-        loaded = load_dbc(cfg.dbc)
+        loaded = load_config_dbc(cfg)
         codec = OutputCodec.from_db(
             loaded.db,
             cfg.output.message,

@@ -44,7 +44,7 @@ def build(args: argparse.Namespace) -> Any:
     """Config, DBC, pipeline, codec and bus from the arguments; ``SystemExit(2)`` on user error."""
     from canmass.config import ConfigError, load_config
     from canmass.core.pipeline import Pipeline
-    from canmass.dbc import DbcError, load_dbc
+    from canmass.dbc import DbcError, load_config_dbc
     from canmass.shell.bus import ManagedBus, namespace_factory
     from canmass.shell.daemon import Daemon, DaemonOptions
     from canmass.shell.notify import Notifier
@@ -60,7 +60,7 @@ def build(args: argparse.Namespace) -> Any:
     for w in cfg.warnings:
         log.warning("%s", w)
     try:
-        loaded = load_dbc(cfg.dbc)
+        loaded = load_config_dbc(cfg)
     except DbcError as e:
         print(e, file=sys.stderr)
         raise SystemExit(2) from None
@@ -84,7 +84,13 @@ def build(args: argparse.Namespace) -> Any:
         if p is not None and not p.parent.is_dir():
             print(f"{p}:{what}: directory {p.parent} does not exist", file=sys.stderr)
             raise SystemExit(2)
-    pipeline = Pipeline(cfg, loaded.db, method=args.method)
+    try:
+        pipeline = Pipeline(cfg, loaded.db, method=args.method)
+    except ConfigError as e:  # signals that do not bind to the DBC
+        for pr in e.problems:
+            if pr.severity == "error":
+                print(pr, file=sys.stderr)
+        raise SystemExit(2) from None
     bus = ManagedBus(namespace_factory(args), pipeline.can_filters())
     options = DaemonOptions(
         state_path=args.state, jsonl_path=args.jsonl, state_interval_s=args.state_interval
