@@ -14,6 +14,11 @@ Bus faults never end the loop: ENETDOWN → ``FAULT`` until a frame arrives or a
 ENODEV → close, reopen with backoff; ENOBUFS → that frame is dropped and counted (``FAULT`` once
 several sends in a row were dropped). Each fault episode is logged once when it starts and once
 when it ends.
+
+State: on start the state file is the pipeline's prior (``load_state``), so a daemon that was
+VALID publishes VALID at once; if no input frame arrives within the force model's input timeout
+after the start, that restored estimate goes out as ``STALE``. The frames' time base is the last
+frame's timestamp plus the monotonic time since it arrived (the wall clock before any frame).
 """
 
 from __future__ import annotations
