@@ -46,6 +46,7 @@ raises.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -53,9 +54,9 @@ from typing import Any
 import numpy as np
 
 from canmass.config import R_DRY_AIR, Config, EstimatorSettings
-from canmass.core.outliers import outlier_treatment, relative_excitation
+from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
 from canmass.core.rls import RecursiveLS
-from canmass.core.tls import IncrementalTLS, tls
+from canmass.core.tls import IncrementalTLS, tls_solve
 from canmass.core.types import Estimate, Status
 
 __all__ = [
@@ -81,17 +82,31 @@ DEFAULT_EXCITATION_MAX = 0.25
 MAX_BUFFER_BATCHES = 6
 #: A batch whose outlier band keeps fewer than this fraction of its rows is rejected.
 MIN_KEPT_FRACTION = 0.5
+#: VALID needs at least this many accepted batches (effective count with forgetting): the
+#: batch-means covariance of fewer is too noisy, and VALID would select its low outliers.
+VALID_MIN_BATCHES = 15
 #: VALID is left only when the relative std exceeds this multiple of ``valid_rel_std``.
 VALID_HYSTERESIS = 1.5
-#: Load change: |z| above this many (calibrated) sigmas, on two consecutive batches ...
+#: Load change: the mass offset of the last LOAD_WINDOW accepted batches against the running
+#: solution, above LOAD_Z calibrated sigmas ...
+LOAD_WINDOW = 12
 LOAD_Z = 5.0
-#: ... and a jump of at least this fraction of the running mass.
-LOAD_MIN_REL = 0.02
-#: Innovations remembered to calibrate the load-change statistic, and the minimum before testing.
-LOAD_HISTORY = 30
-LOAD_HISTORY_MIN = 5
-#: Two accepted batches closer than this (s) count as contiguous for the lag-1 covariance term.
-CONTIGUOUS_GAP_S = 1.0
+#: Windows beyond this many calibrated sigmas are not used to calibrate the scale.
+LOAD_Z_CAL = 2.0
+#: ... and at least this fraction of the running mass, on LOAD_PERSIST consecutive batches,
+LOAD_MIN_REL = 0.03
+LOAD_PERSIST = 3
+#: Running band (second outlier stage) half-width in robust sigmas of the running residual.
+RUN_BAND_SIGMA = 3.0
+#: Values remembered to calibrate the load-change statistic / running band, and the minimum.
+LOAD_HISTORY = 60
+LOAD_HISTORY_MIN = 10
+#: Two accepted batches closer than this (s) count as contiguous for the lag covariance terms.
+CONTIGUOUS_GAP_S = 10.0
+#: Bartlett lags (in batches) of the batch-means covariance.
+COV_LAGS = 2
+#: Batches kept individually for the jackknife leverage correction of the covariance.
+JACK_MAX = 100
 #: Filtered noise stds used when none are given (generic car, 1 Hz Butterworth): [A B] columns.
 DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
 
@@ -100,28 +115,44 @@ DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
 # batch-means sandwich covariance
 
 
+def t_factor(nu: float) -> float:
+    """``t_ν(0.97725)/2``: widens a std estimated with ν degrees of freedom so that ±2σ keeps
+    its nominal 95.45 % coverage (Student t instead of normal). 1 for ν → ∞."""
+    from scipy.stats import t as student_t
+
+    if not nu > 0:
+        return math.inf
+    return float(student_t.ppf(0.977249868, nu)) / 2.0
+
+
 class ScoreStats:
     """Constant-memory batch-means (cluster) sandwich covariance for the current solution.
 
     Each batch ``k`` is summarised by ``W_k = [c_k | −M_k | n_k·I]`` (3×7) with ``M_k = Σ a aᵀ``,
     ``c_k = Σ a b`` and ``n_k = Σ w`` (row weights), so its score at ``x`` is ``u_k = W_k·ξ`` with
-    ``ξ = [1, x, h]``. The sums ``Q = Σ W_k ⊗ W_k`` and ``L = Σ W_k ⊗ W_{k−1}`` (contiguous pairs)
-    make ``Ŝ(x)`` available for any ``x`` at a cost independent of the rows seen. Forgetting λ
-    (per row) ages the linear sums by ``λ^k`` and the quadratic ones by ``λ^{2k}``.
+    ``ξ = [1, x, h]``. The last ``JACK_MAX`` summaries are kept individually, so their scores get
+    the cluster-jackknife leverage correction ``ũ_k = (I − M_k·(AᵀA − C)⁻¹)⁻¹·u_k`` (CR3): a few
+    strongly excited batches otherwise dominate the sum and make the plain sandwich too small.
+    Older batches are folded into ``Q = Σ W_k ⊗ W_k`` (leverage is negligible by then); ``L``
+    holds the lag products ``W_k ⊗ W_{k−l}`` of contiguous batches. Cost and memory do not grow
+    with the rows seen. Forgetting λ (per row) ages the linear sums by ``λ^k`` and the quadratic
+    ones by ``λ^{2k}``.
     """
 
     def __init__(self, n: int = N_INPUTS, forgetting: float = 1.0) -> None:
         self.n = n
         self.forgetting = float(forgetting)
         w = 2 * n + 1
+        self.lags = COV_LAGS
         self.Q = np.zeros((n, w, n, w))
-        self.L = np.zeros((n, w, n, w))
+        self.L = np.zeros((self.lags, n, w, n, w))
         self.M = np.zeros((n, n))
         self.N = 0.0
         self.k_sum = 0.0  #: Σ ω_k (cluster age weights)
         self.k_sq = 0.0  #: Σ ω_k²
         self.clusters = 0
-        self.last_W: np.ndarray | None = None
+        self.ring: list[np.ndarray] = []  #: W of the last JACK_MAX batches
+        self.recent: list[np.ndarray] = []  #: W of the last ``lags`` contiguous batches
         self.last_t: float | None = None
 
     def add(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
@@ -137,17 +168,11 @@ class ScoreStats:
             w = np.ones(k)
         aw = a * w[:, None]
         m_k = aw.T @ a
-        c_k = aw.T @ b
-        n_k = float(w.sum())
         W = np.zeros((n, 2 * n + 1))
-        W[:, 0] = c_k
+        W[:, 0] = aw.T @ b
         W[:, 1 : n + 1] = -m_k
-        W[:, n + 1 :] = n_k * np.eye(n)
-        contiguous = (
-            self.last_W is not None
-            and self.last_t is not None
-            and float(t[0]) - self.last_t <= CONTIGUOUS_GAP_S
-        )
+        W[:, n + 1 :] = float(w.sum()) * np.eye(n)
+        contiguous = self.last_t is not None and float(t[0]) - self.last_t <= CONTIGUOUS_GAP_S
         if f != 1.0:
             self.Q *= f * f
             self.L *= f * f
@@ -155,17 +180,22 @@ class ScoreStats:
             self.N *= f
             self.k_sum *= f
             self.k_sq *= f * f
-            if self.last_W is not None:
-                self.last_W = self.last_W * f
-        self.Q += np.einsum("ia,jb->iajb", W, W)
-        if contiguous:
-            self.L += np.einsum("ia,jb->iajb", W, self.last_W)
+            self.ring = [w_old * f for w_old in self.ring]
+            self.recent = [w_old * f for w_old in self.recent]
+        if not contiguous:
+            self.recent = []
+        for lag, w_old in enumerate(reversed(self.recent), start=1):
+            self.L[lag - 1] += np.einsum("ia,jb->iajb", W, w_old)
+        self.ring.append(W)
+        if len(self.ring) > JACK_MAX:
+            old = self.ring.pop(0)
+            self.Q += np.einsum("ia,jb->iajb", old, old)
         self.M += m_k
-        self.N += n_k
+        self.N += float(w.sum())
         self.k_sum += 1.0
         self.k_sq += 1.0
         self.clusters += 1
-        self.last_W = W
+        self.recent = [*self.recent, W][-self.lags :]
         self.last_t = float(t[-1])
 
     @property
@@ -178,22 +208,32 @@ class ScoreStats:
         k_eff = self.effective_clusters
         if k_eff <= n + 1 or self.N <= 0:
             return None
-        h = correction @ x / self.N
-        xi = np.concatenate([[1.0], x, h])
-        s0 = np.einsum("iajb,a,b->ij", self.Q, xi, xi)
-        s1 = np.einsum("iajb,a,b->ij", self.L, xi, xi)
-        s = s0 + 0.5 * (s1 + s1.T)
         try:
             bread = np.linalg.inv(self.M - correction)
         except np.linalg.LinAlgError:
             return None
-        cov = bread @ s @ bread.T * (k_eff / (k_eff - n))
+        h = correction @ x / self.N
+        xi = np.concatenate([[1.0], x, h])
+        s = np.einsum("iajb,a,b->ij", self.Q, xi, xi)
+        if self.ring:
+            ws = np.array(self.ring)
+            u = ws @ xi  # (r, n)
+            lev = np.eye(n)[None] + ws[:, :, 1 : n + 1] @ bread  # I − M_k·bread
+            with contextlib.suppress(np.linalg.LinAlgError):  # keep the plain scores
+                u = np.linalg.solve(lev, u[:, :, None])[:, :, 0]
+            s = s + u.T @ u
+        for lag in range(self.lags):
+            s1 = np.einsum("iajb,a,b->ij", self.L[lag], xi, xi)
+            s = s + (1.0 - (lag + 1) / (self.lags + 1)) * (s1 + s1.T)
+        nu = k_eff - n
+        cov = bread @ s @ bread.T * ((k_eff - 1.0) / k_eff) * t_factor(nu) ** 2
         return 0.5 * (cov + cov.T)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "n": self.n,
             "forgetting": self.forgetting,
+            "lags": self.lags,
             "Q": self.Q.reshape(-1).tolist(),
             "L": self.L.reshape(-1).tolist(),
             "M": self.M.reshape(-1).tolist(),
@@ -201,13 +241,17 @@ class ScoreStats:
             "k_sum": self.k_sum,
             "k_sq": self.k_sq,
             "clusters": self.clusters,
-            "last_W": None if self.last_W is None else self.last_W.reshape(-1).tolist(),
+            "ring": [w.reshape(-1).tolist() for w in self.ring],
+            "recent": [w.reshape(-1).tolist() for w in self.recent],
             "last_t": self.last_t,
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ScoreStats:
         obj = cls(int(d["n"]), float(d["forgetting"]))
+        if int(d["lags"]) != obj.lags:
+            raise ValueError(f"covariance state has {d['lags']} lags, this version uses {obj.lags}")
+        shape = (obj.n, 2 * obj.n + 1)
         obj.Q = np.array(d["Q"], dtype=float).reshape(obj.Q.shape)
         obj.L = np.array(d["L"], dtype=float).reshape(obj.L.shape)
         obj.M = np.array(d["M"], dtype=float).reshape(obj.M.shape)
@@ -215,8 +259,8 @@ class ScoreStats:
         obj.k_sum = float(d["k_sum"])
         obj.k_sq = float(d["k_sq"])
         obj.clusters = int(d["clusters"])
-        lw = d["last_W"]
-        obj.last_W = None if lw is None else np.array(lw, dtype=float).reshape(obj.n, 2 * obj.n + 1)
+        obj.ring = [np.array(w, dtype=float).reshape(shape) for w in d["ring"]]
+        obj.recent = [np.array(w, dtype=float).reshape(shape) for w in d["recent"]]
         obj.last_t = None if d["last_t"] is None else float(d["last_t"])
         return obj
 
@@ -283,7 +327,10 @@ class MassEstimator:
             "load_changes": 0,
         }
         self._z_hist: list[float] = []
-        self._pending: dict[str, Any] | None = None
+        self._sig_hist: list[float] = []
+        self._window: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (t, A, B) per batch
+        self._alarm = 0
+        self._alarm_sign = 0.0
         self._load_change = False
         self._valid = False
         self._restart()
@@ -293,10 +340,12 @@ class MassEstimator:
 
     # -- solver hooks (the RLS baseline overrides these) ---------------------------------------
     def _new_solver(self) -> IncrementalTLS | RecursiveLS:
-        return IncrementalTLS(N_INPUTS, self.noise_std, EXACT_COLUMNS, self.settings.forgetting)
+        return IncrementalTLS(
+            N_INPUTS, self.noise_std, EXACT_COLUMNS, self.settings.forgetting, adapt_output=True
+        )
 
     def _fit(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return tls(a, b, self.noise_std, EXACT_COLUMNS)
+        return tls_solve(a, b, self.noise_std, EXACT_COLUMNS, adapt_output=True).x
 
     def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(x, classical covariance, noise correction C)`` or None."""
@@ -313,6 +362,9 @@ class MassEstimator:
         self.solver = self._new_solver()
         self.stats = ScoreStats(N_INPUTS, self.settings.forgetting)
         self.updates = 0
+        self._window = []
+        self._alarm = 0
+        self._alarm_sign = 0.0
 
     def _default_mass(self) -> float:
         if self.mass_prior_kg is not None:
@@ -405,75 +457,159 @@ class MassEstimator:
         self.updates += 1
         self.counters["batches_accepted"] += 1
 
-    def _innovation(self, a: np.ndarray, b: np.ndarray, x: np.ndarray) -> tuple[float, float]:
-        """Load-change innovation of a cleaned batch against the running solution ``x``.
-
-        The batch's residual ``e = b − A·x`` is regressed on ``[g·cos α, a_CAN]`` (the drag is
-        kept at the running value): the coefficient of ``a_CAN`` is the batch's mass offset
-        ``Δm``. Returns ``(Δm, z)`` with ``z = Δm / (√H'₂·σ̂)``, the white-noise standard score;
-        because rows are correlated its spread is calibrated on past batches (robust scale).
-        """
-        e = b - a @ x
+    def _window_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per window batch: ``g_k = A2ᵀ·e`` and ``M2_k = A2ᵀA2`` with ``A2 = [g·cos α, a_CAN]``
+        and ``e = B − A·x`` the residual against the running solution, after a robust band
+        (:func:`outlier_treatment` with LS) on the whole window: a curve or gust that covers a
+        batch is absorbed by that batch's own fit, but stands out against the window's."""
+        a = np.vstack([w[1] for w in self._window])
+        b = np.concatenate([w[2] for w in self._window])
+        idx = np.concatenate([np.full(w[1].shape[0], k) for k, w in enumerate(self._window)])
         a2 = a[:, :2]
-        coef, _, rank, _ = np.linalg.lstsq(a2, e, rcond=None)
-        k = a.shape[0]
-        if rank < 2 or k <= 3:
-            return 0.0, 0.0
-        r = e - a2 @ coef
-        sigma = math.sqrt(float(r @ r) / (k - 2))
+        e = b - a @ x
         try:
-            h2 = float(np.linalg.inv(a2.T @ a2)[1, 1])
+            res = outlier_treatment(
+                a2, e, _ls_fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
+            )
+            keep = res.mask
+        except ValueError:
+            keep = np.ones(e.size, dtype=bool)
+        nb = len(self._window)
+        g = np.zeros((nb, 2))
+        m2 = np.zeros((nb, 2, 2))
+        ak, ek, ik = a2[keep], e[keep], idx[keep]
+        np.add.at(g, ik, ak * ek[:, None])
+        np.add.at(m2, ik, ak[:, :, None] * ak[:, None, :])
+        return g, m2
+
+    @staticmethod
+    def _offset(g: np.ndarray, m2: np.ndarray) -> tuple[float, float]:
+        """``(Δm, H'₂)``: mass offset of the summed scores and its eq. 20 entry (nan: singular)."""
+        gs = g.sum(axis=0)
+        ms = m2.sum(axis=0)
+        try:
+            inv = np.linalg.inv(ms)
         except np.linalg.LinAlgError:
-            return 0.0, 0.0
-        w = math.sqrt(max(h2, 0.0)) * sigma
-        dm = float(coef[1])
-        if not (w > 0 and math.isfinite(w) and math.isfinite(dm)):
-            return 0.0, 0.0
-        return dm, dm / w
+            return math.nan, math.nan
+        return float((inv @ gs)[1]), float(inv[1, 1])
 
-    def _accept(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
-        """Load-change test, then the incremental update; refresh the published estimate."""
-        sol = self._solution()
-        if (
-            self.settings.load_change
-            and sol is not None
-            and self.updates >= max(self.settings.min_updates, 2)
-        ):
-            x = sol[0]
-            dm, z = self._innovation(a, b, x)
-            cand = False
-            if len(self._z_hist) >= LOAD_HISTORY_MIN:
-                scale = max(1.0, 1.482602218505602 * float(np.median(np.abs(self._z_hist))))
-                cand = abs(z) > LOAD_Z * scale and abs(dm) > LOAD_MIN_REL * abs(x[MASS_INDEX])
-            pend = self._pending
-            self._pending = None
-            if pend is not None:
-                if cand and math.copysign(1.0, dm) == pend["sign"]:
-                    self._load_restart(pend, a, b, t)
-                    return
-                self._feed(pend["a"], pend["b"], pend["t"])
-                self._push_z(pend["z"])
-            if cand:
-                self._pending = {"a": a, "b": b, "t": t, "z": z, "sign": math.copysign(1.0, dm)}
-                return
-            self._push_z(z)
-        self._feed(a, b, t)
-        self._refresh()
+    def _load_test(self, x: np.ndarray) -> bool:
+        """Innovation test of the recent window against the running solution ``x``.
 
-    def _push_z(self, z: float) -> None:
-        self._z_hist.append(float(z))
-        if len(self._z_hist) > LOAD_HISTORY:
-            del self._z_hist[: len(self._z_hist) - LOAD_HISTORY]
-
-    def _load_restart(self, pend: dict[str, Any], a: np.ndarray, b: np.ndarray, t: np.ndarray):
-        """A confirmed jump: restart the solver on the two batches that showed it."""
+        The residual ``e = B − A·x`` of the last ``LOAD_WINDOW`` accepted batches (their own band
+        applied, the running band not) is regressed on ``[g·cos α, a_CAN]`` (the drag is kept at
+        the running value): the coefficient of ``a_CAN`` is the window's mass offset ``Δm``, and
+        ``ζ = Δm/√H'₂`` (``H'₂`` the eq. 20 entry of the window). The scale ``s`` of ζ
+        (equation-error σ times the correlation inflation) is calibrated on past in-control
+        windows (robust, centred on 0). Test: ``|Δm| > LOAD_Z·√(s²·H'₂ + var(m̂))`` — the running
+        mass's own (honest) variance counts too — and ``|Δm| > LOAD_MIN_REL·m̂``, with the same
+        sign on ``LOAD_PERSIST`` consecutive batches. A single 5 s batch carries too little mass
+        information for this; a 60 s window does. On confirmation the change point inside the
+        window is located (least-squares split of the batch scores) and the solver restarts on
+        the batches after it. Returns True when it restarted.
+        """
+        if len(self._window) < LOAD_WINDOW:
+            return False
+        g, m2 = self._window_scores(x)
+        dm, h2 = self._offset(g, m2)
+        if not (math.isfinite(dm) and math.isfinite(h2) and h2 > 0):
+            return False
+        zeta = dm / math.sqrt(h2)
+        cand = False
+        scale = 0.0
+        if len(self._z_hist) >= LOAD_HISTORY_MIN:
+            scale = MAD_TO_SIGMA * float(np.median(np.abs(self._z_hist)))
+            run_std = self.mass_std()
+            run_var = run_std * run_std if math.isfinite(run_std) else 0.0
+            sd = math.sqrt(scale * scale * h2 + run_var)
+            cand = (
+                scale > 0
+                and math.isfinite(run_std)
+                and abs(dm) > LOAD_Z * sd
+                and abs(dm) > LOAD_MIN_REL * abs(float(x[MASS_INDEX]))
+            )
+        if not cand:
+            self._alarm = 0
+            # calibrate only on in-control windows: a slowly rising offset must not raise the
+            # scale it is tested against (values beyond LOAD_Z_CAL·scale are left out)
+            if not (scale > 0 and abs(zeta) > LOAD_Z_CAL * scale):
+                self._z_hist.append(zeta)
+            if len(self._z_hist) > LOAD_HISTORY:
+                del self._z_hist[: len(self._z_hist) - LOAD_HISTORY]
+            return False
+        sign = math.copysign(1.0, dm)
+        self._alarm = self._alarm + 1 if sign == self._alarm_sign else 1
+        self._alarm_sign = sign
+        if self._alarm < LOAD_PERSIST:
+            return False
+        # change point: the split maximising the explained score g_postᵀ·M_post⁻¹·g_post
+        best, split = -math.inf, len(self._window) - 1
+        for j in range(len(self._window)):
+            gp = g[j:].sum(axis=0)
+            try:
+                gain = float(gp @ np.linalg.solve(m2[j:].sum(axis=0), gp))
+            except np.linalg.LinAlgError:
+                continue
+            if gain > best:
+                best, split = gain, j
+        seed = self._window[split:]
         self.counters["load_changes"] += 1
         self._restart()
         self._load_change = True
         self._valid = False
-        self._feed(pend["a"], pend["b"], pend["t"])
-        self._feed(a, b, t)
+        for t, a, b in seed:
+            self._feed(a, b, t)
         self._refresh()
+        return True
+
+    def _accept(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
+        """Load-change test, running band, then the incremental update; refresh the estimate."""
+        sol = self._solution()
+        ready = sol is not None and self.updates >= max(self.settings.min_updates, 2)
+        if not ready or sol is None:
+            self._feed(a, b, t)
+            self._refresh()
+            return
+        x = sol[0]
+        if self.settings.load_change:
+            self._window.append((t, a, b))
+            if len(self._window) > LOAD_WINDOW:
+                del self._window[0]
+            if self._load_test(x):
+                return
+        self._feed_banded(a, b, t, x)
+        self._refresh()
+
+    def _feed_banded(self, a: np.ndarray, b: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
+        """Second, running band: drop rows far from the *running* solution, then feed the rest.
+
+        The batch's own band (eq. 19) cannot see a force the model lacks that covers the whole
+        batch (a long curve, a steady head wind): the batch fit absorbs it. Once the solver has
+        converged somewhat, rows whose residual against the running solution exceeds
+        ``RUN_BAND_SIGMA`` robust σ (the median over recent batches of ``1.4826·median|e|``,
+        centred on 0, not on the batch) are removed; a batch keeping fewer than
+        ``MIN_KEPT_FRACTION`` of its rows is rejected. Load changes are tested *before* this band.
+        """
+        e = b - a @ x
+        sig_b = MAD_TO_SIGMA * float(np.median(np.abs(e)))
+        if len(self._sig_hist) >= LOAD_HISTORY_MIN:
+            sig = float(np.median(self._sig_hist))
+            keep = np.abs(e) <= RUN_BAND_SIGMA * sig
+            n_keep = int(keep.sum())
+            self.counters["rows_outliers"] += int(a.shape[0] - n_keep)
+            if n_keep < max(MIN_KEPT_FRACTION * a.shape[0], N_INPUTS + 2):
+                self.counters["batches_outliers"] += 1
+                self._push_sig(sig_b)
+                return
+            a, b, t = a[keep], b[keep], t[keep]
+        self._push_sig(sig_b)
+        self._feed(a, b, t)
+
+    def _push_sig(self, s: float) -> None:
+        if math.isfinite(s) and s > 0:
+            self._sig_hist.append(s)
+            if len(self._sig_hist) > LOAD_HISTORY:
+                del self._sig_hist[: len(self._sig_hist) - LOAD_HISTORY]
 
     # -- output -------------------------------------------------------------------------------
     def mass_std(self) -> float:
@@ -505,7 +641,11 @@ class MassEstimator:
             return
         rel = std / m
         limit = self.settings.valid_rel_std * (VALID_HYSTERESIS if self._valid else 1.0)
-        self._valid = self.updates >= self.settings.min_updates and rel <= limit
+        self._valid = (
+            self.updates >= max(self.settings.min_updates, VALID_MIN_BATCHES)
+            and self.stats.effective_clusters >= VALID_MIN_BATCHES
+            and rel <= limit
+        )
         if self._valid:
             self._load_change = False
             self._status = Status.VALID
@@ -539,7 +679,6 @@ class MassEstimator:
         def rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> dict[str, Any]:
             return {"t": t.tolist(), "A": a.tolist(), "B": b.tolist()}
 
-        pend = self._pending
         return {
             "type": "MassEstimator",
             "version": STATE_VERSION,
@@ -553,9 +692,10 @@ class MassEstimator:
             "need": self._need,
             "updates": self.updates,
             "z_hist": list(self._z_hist),
-            "pending": None
-            if pend is None
-            else {**rows(pend["a"], pend["b"], pend["t"]), "z": pend["z"], "sign": pend["sign"]},
+            "sig_hist": list(self._sig_hist),
+            "window": [rows(a, b, t) for t, a, b in self._window],
+            "alarm": self._alarm,
+            "alarm_sign": self._alarm_sign,
             "load_change": self._load_change,
             "valid": self._valid,
             "status": self._status.name,
@@ -607,18 +747,17 @@ class MassEstimator:
             obj._need = int(d["need"])
             obj.updates = int(d["updates"])
             obj._z_hist = [float(z) for z in d["z_hist"]]
-            p = d["pending"]
-            obj._pending = (
-                None
-                if p is None
-                else {
-                    "t": np.array(p["t"], dtype=float).reshape(-1),
-                    "a": np.array(p["A"], dtype=float).reshape(-1, N_INPUTS),
-                    "b": np.array(p["B"], dtype=float).reshape(-1),
-                    "z": float(p["z"]),
-                    "sign": float(p["sign"]),
-                }
-            )
+            obj._sig_hist = [float(z) for z in d["sig_hist"]]
+            obj._window = [
+                (
+                    np.array(w["t"], dtype=float).reshape(-1),
+                    np.array(w["A"], dtype=float).reshape(-1, N_INPUTS),
+                    np.array(w["B"], dtype=float).reshape(-1),
+                )
+                for w in d["window"]
+            ]
+            obj._alarm = int(d["alarm"])
+            obj._alarm_sign = float(d["alarm_sign"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
             obj._status = Status[d["status"]]

@@ -148,6 +148,9 @@ class TlsSolution:
     gram: np.ndarray  #: weighted AᵀA in original units
     sse: float  #: weighted sum of squared equation errors B − A·x
     weight: float  #: effective number of rows N (sum of row weights)
+    output_scale: float = 1.0  #: factor on the output's noise std (equation error, see below)
+    kappa: float = 1.0  #: λ/(N − n): 1 when the noise model explains the residual
+    norm2: float = 1.0  #: 1 + ‖y_noisy‖² in scaled coordinates
 
 
 def _tls_block(T: np.ndarray, n_noisy: int) -> tuple[np.ndarray, float, float]:
@@ -170,14 +173,43 @@ def _tls_block(T: np.ndarray, n_noisy: int) -> tuple[np.ndarray, float, float]:
     return y, float(s[-1] ** 2), float(1.0 + y @ y)
 
 
-def solve_from_r(R: np.ndarray, cols: TlsColumns, weight: float) -> TlsSolution:
+def solve_from_r(
+    R: np.ndarray, cols: TlsColumns, weight: float, adapt_output: bool = False
+) -> TlsSolution:
     """Solve the mixed LS–TLS problem from the triangular factor ``R`` of scaled ``Z_s`` (eq. 4).
 
     ``R`` is ``(n+1)×(n+1)`` upper triangular (the factor kept by :class:`IncrementalTLS`, with
     ``R ᵀR = Z_sᵀ·W·Z_s``). Steps: rank check of the input part, TLS on the trailing block of the
     noisy columns (:func:`_tls_block`), back-substitution for the exact columns, un-scaling.
     Raises ``ValueError`` for fewer rows than unknowns, rank-deficient inputs or a degenerate TLS.
+
+    ``adapt_output``: estimate an *equation error* online. TLS attributes all residual to the
+    configured column noises in their ratio; when forces the model lacks (gusts, cornering) make
+    the residual larger than that noise explains, it over-corrects the noisy inputs (the mass is
+    biased high and varies from drive to drive with the gust level). Under a correct noise model
+    the smallest squared singular value is ``λ ≈ N − n``; with ``κ = λ/(N − n) > 1`` the missing
+    variance ``(κ − 1)·(1 + ‖y‖²)`` (scaled units) is assigned to the output ``B`` (scaling the
+    last column of ``R`` — no re-factorisation), iterated to ``κ = 1``. With ``κ ≤ 1`` nothing
+    changes. This is this project's choice; the paper assumes the noise model is right.
     """
+    if not adapt_output:
+        return _solve_scaled(R, cols, weight, 1.0)
+    c = 1.0
+    sol = _solve_scaled(R, cols, weight, c)
+    for _ in range(50):
+        f = 1.0 + max(0.0, sol.kappa - 1.0) * sol.norm2
+        if f <= 1.0 + 1e-9:
+            break
+        c *= math.sqrt(f)
+        sol = _solve_scaled(R, cols, weight, c)
+    return sol
+
+
+def _solve_scaled(R: np.ndarray, cols: TlsColumns, weight: float, c: float) -> TlsSolution:
+    """:func:`solve_from_r` with the output column's noise std multiplied by ``c``."""
+    if c != 1.0:
+        R = R.copy()
+        R[:, cols.n] /= c
     n = cols.n
     p = len(cols.exact)
     if weight <= n:
@@ -204,7 +236,7 @@ def solve_from_r(R: np.ndarray, cols: TlsColumns, weight: float) -> TlsSolution:
     except np.linalg.LinAlgError as e:
         raise ValueError("bias-corrected normal matrix is singular") from e
     perm = cols.perm
-    sb = cols.scale[n]
+    sb = cols.scale[n] * c
     sa_p = cols.scale[perm[:n]]
     x = np.empty(n)
     x[perm[:n]] = y * sb / sa_p
@@ -224,6 +256,9 @@ def solve_from_r(R: np.ndarray, cols: TlsColumns, weight: float) -> TlsSolution:
         gram=gram,
         sse=float(sse_s * sb**2),
         weight=float(weight),
+        output_scale=float(c),
+        kappa=float(lam / dof),
+        norm2=float(norm2),
     )
 
 
@@ -241,10 +276,12 @@ def tls_solve(
     noise_std: Sequence[float] | None = None,
     exact_columns: Sequence[int] = (),
     weights: Any = None,
+    adapt_output: bool = False,
 ) -> TlsSolution:
     """Batch mixed, noise-scaled TLS (eq. 1–4) returning the full :class:`TlsSolution`.
 
-    ``weights`` (optional, per row, >= 0) give a weighted problem (used to check forgetting).
+    ``weights`` (optional, per row, >= 0) give a weighted problem (used to check forgetting);
+    ``adapt_output`` estimates an equation error (see :func:`solve_from_r`).
     """
     a, b = validate_rows(A, B)
     cols = TlsColumns.make(a.shape[1], noise_std, exact_columns)
@@ -258,7 +295,7 @@ def tls_solve(
             raise ValueError("weights must be finite, >= 0, one per row")
         z = z * np.sqrt(w)[:, None]
         weight = float(w.sum())
-    return solve_from_r(_qr_r(z, cols.n + 1), cols, weight)
+    return solve_from_r(_qr_r(z, cols.n + 1), cols, weight, adapt_output)
 
 
 def tls(
@@ -293,6 +330,8 @@ class IncrementalTLS:
     "future work"; λ = 1 is the paper). Per-row weighting keeps the result independent of how the
     rows are split into updates, also for λ < 1.
 
+    ``adapt_output``: estimate an equation error on the output online (:func:`solve_from_r`).
+
     ``solution``/``covariance`` are ``None`` while the problem is not yet solvable (too few or
     degenerate rows); :meth:`result` raises the reason instead.
     """
@@ -305,9 +344,11 @@ class IncrementalTLS:
         noise_std: Sequence[float] | None = None,
         exact_columns: Sequence[int] = (),
         forgetting: float = 1.0,
+        adapt_output: bool = False,
     ) -> None:
         if not 0.0 < float(forgetting) <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        self.adapt_output = bool(adapt_output)
         self.cols = TlsColumns.make(int(n_inputs), noise_std, exact_columns)
         self.n_inputs = int(n_inputs)
         self.forgetting = float(forgetting)
@@ -347,7 +388,7 @@ class IncrementalTLS:
             if self._cache_err is not None:
                 raise ValueError(self._cache_err)
             try:
-                self._cache = solve_from_r(self.R, self.cols, self.weight)
+                self._cache = solve_from_r(self.R, self.cols, self.weight, self.adapt_output)
             except ValueError as e:
                 self._cache_err = str(e)
                 raise
@@ -385,6 +426,7 @@ class IncrementalTLS:
             "noise_std": None if self.cols.noise_std is None else list(self.cols.noise_std),
             "exact_columns": list(self.cols.exact),
             "forgetting": self.forgetting,
+            "adapt_output": self.adapt_output,
             "R": [[float(v) for v in row] for row in self.R],
             "n_rows": self.n_rows,
             "weight": float(self.weight),
@@ -398,7 +440,13 @@ class IncrementalTLS:
         if d.get("version") != cls.VERSION:
             raise ValueError(f"IncrementalTLS state version {d.get('version')!r} != {cls.VERSION}")
         try:
-            obj = cls(int(d["n_inputs"]), d["noise_std"], d["exact_columns"], d["forgetting"])
+            obj = cls(
+                int(d["n_inputs"]),
+                d["noise_std"],
+                d["exact_columns"],
+                d["forgetting"],
+                bool(d["adapt_output"]),
+            )
             r = np.array(d["R"], dtype=float)
             n_rows = int(d["n_rows"])
             weight = float(d["weight"])
