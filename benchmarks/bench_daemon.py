@@ -11,7 +11,9 @@ Measured natively with python-can's ``virtual`` bus and per-thread CPU time
 * baseline — a bare ``bus.recv()`` loop draining the same frames;
 * daemon   — ``Daemon.step()`` (recv + batching + ``Pipeline.feed`` + publishing) until every
   frame was received; it must receive and decode every configured frame (none lost);
-* core     — ``Pipeline.feed`` alone, for reference.
+* core     — ``Pipeline.feed`` alone, for reference;
+* socketcan — python-can's socketcan receive code on an AF_UNIX stand-in socket (this host's
+  kernel has no CAN), to estimate the daemon's cost on a real socketcan bus.
 
 Frames come from the project's simulator (``canmass.sim``), a 60 s drive of the default car.
 Prints per-frame costs, the ratio to the baseline and the derived CPU %. Exit 1 if the goal
@@ -73,6 +75,38 @@ def bench_bare_recv(msgs: list[can.Message], filters: list[dict]) -> float:
     tx.shutdown()
     assert n == len(msgs), (n, len(msgs))
     return (c1 - c0) / n
+
+
+def bench_socketcan_like_recv(frames: int = 24_000) -> float:
+    """CPU seconds per frame of python-can's socketcan receive path, natively on this host.
+
+    The host kernel has no AF_CAN, so the kernel side is an AF_UNIX datagram socket carrying
+    16-byte ``struct can_frame`` datagrams; the receive side is exactly what
+    ``SocketcanBus._recv_internal`` runs: ``select`` then ``capture_message`` (``recvmsg`` with
+    the ``SO_TIMESTAMPNS`` ancillary data, frame parsing, ``can.Message``).
+    """
+    import select
+    import socket
+
+    from can.interfaces.socketcan import constants
+    from can.interfaces.socketcan import socketcan as sc
+
+    tx, rx = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    rx.setsockopt(socket.SOL_SOCKET, constants.SO_TIMESTAMPNS, 1)
+    data = sc.build_can_frame(can.Message(arbitration_id=0xC0, data=bytes(8), is_extended_id=False))
+    burst = 8  # below net.unix.max_dgram_qlen, so the sender never blocks
+    cpu = 0.0
+    for _ in range(frames // burst):
+        for _ in range(burst):
+            tx.send(data)
+        c0 = time.thread_time()
+        for _ in range(burst):
+            select.select([rx], [], [], 0.0)
+            sc.capture_message(rx)
+        cpu += time.thread_time() - c0
+    tx.close()
+    rx.close()
+    return cpu / (frames // burst * burst)
 
 
 def bench_daemon(msgs: list[can.Message], cfg: Any, db: Any) -> tuple[float, int, dict[str, int]]:
@@ -140,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     bare = [bench_bare_recv(msgs, filters) for _ in range(args.repeat)]
     runs = [bench_daemon(msgs, cfg, db) for _ in range(args.repeat)]
     core = [bench_core(msgs, cfg, db) for _ in range(args.repeat)]
+    sock_like = min(bench_socketcan_like_recv() for _ in range(args.repeat))
     per_frame = min(r[0] for r in runs)
     lost = max(len(msgs) - r[1] for r in runs)
     undecoded = max(len(msgs) - r[2]["decoded"] for r in runs)
@@ -168,8 +203,14 @@ def main(argv: list[str] | None = None) -> int:
         f"(goal < {GOAL_CPU_PERCENT:g} %)"
     )
     print(f"  (if all {saturated:.0f} frames/s were configured ids: {cpu_all:.1f} %)")
+    on_socketcan = per_frame - b + sock_like
+    print(
+        f"socketcan recv path        : {sock_like * 1e6:7.2f} us/frame (select + capture_message "
+        f"on an AF_UNIX stand-in) -> daemon on socketcan ~ {on_socketcan * 1e6:.2f} us/frame = "
+        f"{on_socketcan * rate * 100:.2f} % at {rate:.0f} frames/s"
+    )
     print(f"frames lost: {lost}, not decoded: {undecoded}")
-    ok = cpu < GOAL_CPU_PERCENT and lost == 0 and undecoded == 0
+    ok = max(cpu, on_socketcan * rate * 100) < GOAL_CPU_PERCENT and lost == 0 and undecoded == 0
     print("goal met" if ok else "GOAL NOT MET")
     return 0 if ok else 1
 
