@@ -17,6 +17,11 @@ EXPECTED = {
     "vw_golf_mk7": ("clutch_torque", "opendbc:vw_mqb", {"ambient_pressure"}),
     "hyundai_kona_dct": ("clutch_torque", "opendbc:hyundai_kia_generic", {"ambient_pressure"}),
     "ford_explorer_10r": ("clutch_torque", "opendbc:ford_lincoln_base_pt", set()),
+    "honda_civic_2016": (
+        "engine_power",
+        "opendbc:honda_civic_touring_2016_can_generated",
+        {"clutch_torque", "gear", "ambient_temperature", "ambient_pressure"},
+    ),
 }
 
 
@@ -41,6 +46,8 @@ def test_example_loads_and_binds_without_errors(path: Path) -> None:
     model, dbc_ref, lacking = EXPECTED[path.stem]
     assert cfg.force_model == model
     assert cfg.dbc.endswith(dbc_ref)
+    if path.stem == "honda_civic_2016":  # the Honda include's CM_ SG_ lines are repaired
+        assert sum("no signal name" in w for w in load_config_dbc(cfg).warnings) == 2
     assert [str(w) for w in cfg.warnings] == []
     loaded, plan, problems = _bind(cfg)
     errors = [str(p) for p in problems if p.severity == "error"]

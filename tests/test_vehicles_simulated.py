@@ -26,6 +26,7 @@ CASES = {
     "vw_golf_mk7": 1400.0,
     "hyundai_kona_dct": 1600.0,
     "ford_explorer_10r": 2300.0,
+    "honda_civic_2016": 1450.0,
 }
 DURATION_S = 180.0
 SEED = 3
