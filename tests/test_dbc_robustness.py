@@ -261,3 +261,12 @@ def test_range_written_0_0_dot_0_means_no_range() -> None:
     assert d.warnings == []
     data = msg.encode({"Clutch_Driving_Tq": 150, "Cluster_Engine_RPM": 0, "Ranged": 0})
     assert msg.decode(data)["Clutch_Driving_Tq"] == 150
+
+
+def test_opendbc_reference_without_the_package_names_the_reference(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import sys
+
+    monkeypatch.setitem(sys.modules, "opendbc", None)  # import opendbc → ImportError
+    with pytest.raises(DbcError) as exc:
+        load_dbc("opendbc:vw_mqb")
+    assert str(exc.value).startswith("opendbc:vw_mqb: the opendbc package is not installed")
