@@ -194,14 +194,26 @@ def solve_from_r(
     """
     if not adapt_output:
         return _solve_scaled(R, cols, weight, 1.0)
-    c = 1.0
-    sol = _solve_scaled(R, cols, weight, c)
-    for _ in range(50):
-        f = 1.0 + max(0.0, sol.kappa - 1.0) * sol.norm2
-        if f <= 1.0 + 1e-9:
+    sol = _solve_scaled(R, cols, weight, 1.0)
+    if sol.kappa <= 1.0:
+        return sol
+    # find c with κ(c) = 1 (κ decreases with c): secant on (log c, log κ), kept in a bracket
+    x0, f0 = 0.0, math.log(sol.kappa)
+    lo, hi = 0.0, math.inf  # log c with κ > 1, with κ < 1
+    x1 = 0.5 * math.log(1.0 + (sol.kappa - 1.0) * sol.norm2)
+    for _ in range(60):
+        sol = _solve_scaled(R, cols, weight, math.exp(x1))
+        f1 = math.log(sol.kappa) if sol.kappa > 0 else -math.inf
+        if abs(f1) <= 1e-10:
             break
-        c *= math.sqrt(f)
-        sol = _solve_scaled(R, cols, weight, c)
+        if f1 > 0:
+            lo = x1
+        else:
+            hi = x1
+        x2 = x1 - f1 * (x1 - x0) / (f1 - f0) if math.isfinite(f1) and f1 != f0 else math.nan
+        if not (lo < x2 < hi):
+            x2 = 0.5 * (lo + hi) if math.isfinite(hi) else lo + 1.0
+        x0, f0, x1 = x1, f1, x2
     return sol
 
 
