@@ -80,7 +80,7 @@ class _Source:
         return self.label, line
 
 
-def _opendbc_dir() -> Path:
+def _opendbc_dir(ref: str = "opendbc:") -> Path:
     try:
         import opendbc  # type: ignore[import-not-found]
     except ImportError:
@@ -102,7 +102,7 @@ def resolve(ref: str) -> Path:
         name = ref.split(":", 1)[1]
         if not name.endswith(".dbc"):
             name += ".dbc"
-        base = _opendbc_dir()
+        base = _opendbc_dir(ref)
         direct = base / name
         if not direct.is_file() and name.endswith("_generated.dbc"):
             template = name.replace("_generated.dbc", ".dbc")
