@@ -85,7 +85,7 @@ def _opendbc_dir(ref: str = "opendbc:") -> Path:
         import opendbc  # type: ignore[import-not-found]
     except ImportError:
         raise DbcError(
-            "opendbc:",
+            ref,
             None,
             "the opendbc package is not installed (pip install 'canmass[opendbc]')",
         ) from None
