@@ -122,6 +122,9 @@ class DriveSpec:
     c_x: float | None = None  #: drag coefficient (None: drawn from 0.29–0.35)
     disturbances: bool = True  #: wind, gusts, cornering resistance, wheel spin
     grade_max: float = 0.06
+    #: True: drivetrain losses follow the power flow (in overrun the clutch gets η of the wheel
+    #: power). False: F = T·i·η/r in both directions (what a constant-η model assumes).
+    efficiency_by_power_flow: bool = True
 
 
 @dataclass
@@ -630,6 +633,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     v_driven = v_driven / max(f0 + fr_, 1e-9)
 
     # torques: efficiency in the direction of the power flow
+    eta_back = eta if spec.efficiency_by_power_flow else 1.0 / eta
     clutch = np.zeros(n)
     motor = np.zeros(n)
     engine_speed = np.zeros(n)
@@ -638,7 +642,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         g_sig = gear_a.astype(np.int64)
         i_sig = ratios[g_sig]
         closed = g_sig > 0
-        tq = np.where(fd_a >= 0, fd_a * r / (i_sig * eta), fd_a * r * eta / i_sig)
+        tq = np.where(fd_a >= 0, fd_a * r / (i_sig * eta), fd_a * r * eta_back / i_sig)
         clutch = np.where(closed, tq, 0.0)
         i_from = ratios[rep(np.asarray(rec_from), SUB)]
         i_to = ratios[rep(np.asarray(rec_to), SUB)]
@@ -655,7 +659,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         )
     elif pt.kind == "motor":
         i = pt.ratios[0]
-        motor = np.where(fd_a >= 0, fd_a * r / (i * eta), fd_a * r * eta / i)
+        motor = np.where(fd_a >= 0, fd_a * r / (i * eta), fd_a * r * eta_back / i)
         engine_speed = v_driven / r * i
     else:  # cvt: engine speed from a map of speed and power
         p_w = fd_a * v_a
@@ -666,7 +670,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         rpm = lfilter([alpha], [1.0, alpha - 1.0], rpm, zi=[rpm[0] * (1 - alpha)])[0]
         engine_speed = rpm * RPM
         clutch = np.where(
-            fd_a >= 0, fd_a * v_a / (eta * engine_speed), fd_a * v_a * eta / engine_speed
+            fd_a >= 0, fd_a * v_a / (eta * engine_speed), fd_a * v_a * eta_back / engine_speed
         )
     engine_torque = clutch + pt.engine_inertia_kgm2 * np.gradient(engine_speed, DT)
     if pt.kind == "gears":

@@ -88,6 +88,7 @@ def simulate(
     f_r: float | None = None,
     c_x: float | None = None,
     t0: float = T0,
+    efficiency_by_power_flow: bool = True,
 ) -> SimResult:
     """Simulate a drive of the config's vehicle and encode it with the config's DBC.
 
@@ -105,6 +106,7 @@ def simulate(
         f_r=f_r,
         c_x=c_x,
         disturbances=disturbances,
+        efficiency_by_power_flow=efficiency_by_power_flow,
     )
     drive = simulate_drive(cfg, spec)
     frames, periods = encode_drive(cfg, db, drive, seed=seed, noise_scale=noise_scale, t0=t0)
@@ -129,6 +131,7 @@ def simulate(
         "duration_s": float(duration_s),
         "t0": t0,
         "disturbances": disturbances,
+        "efficiency_by_power_flow": efficiency_by_power_flow,
         "config": str(cfg.path),
         "dbc": cfg.dbc,
         "force_model": cfg.force_model,

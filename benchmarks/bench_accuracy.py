@@ -1,0 +1,359 @@
+"""Accuracy benchmark: simulated drives with a known mass through the replay logic (``Pipeline``).
+
+Grid: masses {2038, 2340} kg × profiles {low, high} × seeds × noise {1, 3}, 600 s each, every drive
+replayed through ``canmass.core.pipeline.Pipeline`` (what ``canmass replay`` and the daemon drive)
+with the TLS and with the RLS estimator; plus +300 kg load changes at 300 s (TLS). Prints one table
+per estimator and the goals of issue 4, each met or not met, with the numbers.
+
+    .venv/bin/python benchmarks/bench_accuracy.py            # the full grid, 2 processes
+    .venv/bin/python benchmarks/bench_accuracy.py --seeds 1  # a quicker look
+
+Error = estimate / true mass − 1 of every report (one per output period, any status). "t1%" is
+the time from which every later report stays within 1 %. Coverage is the share of VALID reports
+whose ±2σ interval contains the true mass. The frames fed are exactly those ``canmass simulate``
+writes to its log (the simulator tests check the log round trip).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+MASSES = (2038.0, 2340.0)
+PROFILES = ("low", "high")
+NOISES = (1.0, 3.0)
+MARKS = (100, 200, 300, 600)
+BATCH = 4096
+#: Simulator variants (diagnosis only; the goals are about ``physics``): constant-eta drops the
+#: power-flow direction of the drivetrain losses, clean drops wind, bends and wheel spin.
+VARIANTS: dict[str, dict] = {
+    "physics": {},
+    "constant-eta": {"efficiency_by_power_flow": False},
+    "clean": {"disturbances": False},
+    "clean-constant-eta": {"disturbances": False, "efficiency_by_power_flow": False},
+}
+
+
+@dataclass(frozen=True)
+class Task:
+    mass: float
+    profile: str
+    noise: float
+    seed: int
+    duration: float
+    methods: tuple[str, ...]
+    load_change: tuple[float, float] | None = None  #: (t, delta kg)
+    variant: str = "physics"
+
+
+@dataclass
+class RunResult:
+    task: Task
+    method: str
+    t: list[float]
+    err: list[float]  #: % per report
+    std_pct: list[float]  #: 1σ in % of the true mass
+    status: list[str]
+    inside: list[bool]  #: |m − truth| ≤ 2σ
+    truth: list[float]
+    updates: int
+    rows_used: float
+    sim_s: float
+    replay_s: float
+    extra: dict = field(default_factory=dict)
+
+
+def _run(task: Task) -> list[RunResult]:
+    """Simulate one drive and replay it with each method (in a worker process)."""
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline
+    from canmass.dbc import load_dbc
+    from canmass.sim import mass_at, simulate
+
+    cfg = load_config()
+    db = load_dbc(cfg.dbc).db
+    t0 = time.perf_counter()
+    lc = []
+    if task.load_change:
+        lc = [(task.load_change[0], task.mass + task.load_change[1])]
+    sim = simulate(
+        cfg,
+        mass_kg=task.mass,
+        profile=task.profile,
+        duration_s=task.duration,
+        seed=task.seed,
+        noise_scale=task.noise,
+        load_changes=lc,
+        db=db,
+        **VARIANTS[task.variant],
+    )
+    sim_s = time.perf_counter() - t0
+    frames = list(sim.frames)
+    base = float(sim.truth["t0"])
+    out = []
+    for method in task.methods:
+        t1 = time.perf_counter()
+        pipe = Pipeline(cfg, db, method=method)
+        ests = []
+        for i in range(0, len(frames), BATCH):
+            ests.extend(pipe.feed(frames[i : i + BATCH]))
+        ests.extend(pipe.finish())
+        replay_s = time.perf_counter() - t1
+        r = RunResult(task, method, [], [], [], [], [], [], 0, 0.0, sim_s, replay_s)
+        for e in ests:
+            tt = e.t - base
+            true = mass_at(sim.truth, tt)
+            if not math.isfinite(e.mass_kg):
+                continue
+            r.t.append(tt)
+            r.err.append(100.0 * (e.mass_kg / true - 1.0))
+            sd = e.mass_std_kg if math.isfinite(e.mass_std_kg) else math.inf
+            r.std_pct.append(100.0 * sd / true)
+            r.status.append(e.status.name)
+            r.inside.append(abs(e.mass_kg - true) <= 2.0 * sd)
+            r.truth.append(true)
+        r.updates = ests[-1].updates if ests else 0
+        c = pipe.counters
+        r.rows_used = c.get("rows_used", 0) / max(1, c.get("rows", 0))
+        out.append(r)
+    return out
+
+
+# ------------------------------------------------------------------------------------ metrics
+
+
+def err_at(r: RunResult, mark: float) -> float | None:
+    """Error of the first report at or after ``mark`` (the final report stands for the end)."""
+    for t, e in zip(r.t, r.err, strict=True):
+        if t >= mark - 1e-6:
+            return e
+    if r.t and r.t[-1] >= mark - 1.5:
+        return r.err[-1]
+    return None
+
+
+def worst_after(r: RunResult, t_from: float) -> float:
+    vals = [abs(e) for t, e in zip(r.t, r.err, strict=True) if t >= t_from]
+    return max(vals) if vals else math.nan
+
+
+def time_within(r: RunResult, band: float = 1.0, t_from: float = 0.0) -> float | None:
+    """First report time from which every later report is within ``band`` %."""
+    last_out = None
+    for t, e in zip(r.t, r.err, strict=True):
+        if t >= t_from and abs(e) > band:
+            last_out = t
+    pts = [t for t in r.t if t >= t_from]
+    if not pts:
+        return None
+    if last_out is None:
+        return pts[0]
+    later = [t for t in pts if t > last_out]
+    return later[0] if later else None
+
+
+def coverage(runs: list[RunResult]) -> tuple[float, int]:
+    inside = [i for r in runs for i, s in zip(r.inside, r.status, strict=True) if s == "VALID"]
+    return (sum(inside) / len(inside) if inside else math.nan), len(inside)
+
+
+def _f(x: float | None, fmt: str = "{:+6.2f}") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return f"{'-':>6}"
+    return fmt.format(x)
+
+
+def table(runs: list[RunResult]) -> str:
+    head = (
+        f"{'mass':>5} {'prof':<4} {'nz':>2} {'seed':>4} |"
+        + "".join(f" {'e' + str(m):>6}" for m in MARKS)
+        + f" | {'w>200':>6} {'w>300':>6} | {'t1%':>5} | {'cov':>5} {'nVAL':>4} | {'upd':>3}"
+        + f" {'rows':>5}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in sorted(runs, key=lambda r: (r.task.profile, r.task.noise, r.task.mass, r.task.seed)):
+        cov, n = coverage([r])
+        t1 = time_within(r)
+        lines.append(
+            f"{r.task.mass:5.0f} {r.task.profile:<4} {r.task.noise:2.0f} {r.task.seed:4d} |"
+            + "".join(f" {_f(err_at(r, m))}" for m in MARKS)
+            + f" | {_f(worst_after(r, 200), '{:6.2f}')} {_f(worst_after(r, 300), '{:6.2f}')} |"
+            + f" {(f'{t1:5.0f}' if t1 is not None else ' never')} |"
+            + f" {(f'{100 * cov:4.0f}%' if n else '    -')} {n:4d} | {r.updates:3d}"
+            + f" {100 * r.rows_used:4.0f}%"
+        )
+    return "\n".join(lines)
+
+
+def lc_table(runs: list[RunResult]) -> str:
+    lines = [
+        f"{'mass':>5} {'prof':<4} {'seed':>4} | {'first LOAD_CHANGE':>17} | {'back <1%':>8} |"
+        f" {'e290':>6} {'e330':>6} {'e450':>6} {'e600':>6}"
+    ]
+    for r in runs:
+        t_lc = r.task.load_change[0] if r.task.load_change else math.nan
+        flagged = [t for t, s in zip(r.t, r.status, strict=True) if s == "LOAD_CHANGE"]
+        flagged = [t for t in flagged if t >= t_lc]
+        back = time_within(r, 1.0, t_lc)
+        lines.append(
+            f"{r.task.mass:5.0f} {r.task.profile:<4} {r.task.seed:4d} |"
+            f" {(f'{flagged[0]:15.0f} s' if flagged else '          never')} |"
+            f" {(f'{back - t_lc:6.0f} s' if back is not None else '   never')} |"
+            + "".join(f" {_f(err_at(r, m))}" for m in (290, 330, 450, 600))
+        )
+    return "\n".join(lines)
+
+
+def goals(grid: dict[str, list[RunResult]], lc: list[RunResult], wall_s: float) -> list[str]:
+    out = []
+
+    def line(ok: bool, text: str) -> None:
+        out.append(f"  [{'met' if ok else 'NOT met'}] {text}")
+
+    tls = grid.get("tls", [])
+    all_after = [abs(e) for r in tls for t, e in zip(r.t, r.err, strict=True) if t >= 200]
+    med = statistics.median(all_after) if all_after else math.nan
+    line(med <= 0.5, f"TLS median |error| over all reports after 200 s: {med:.2f} % (goal ≤ 0.5 %)")
+    worst = [(worst_after(r, 300), r) for r in tls]
+    bad = [(w, r) for w, r in worst if not w <= 1.0]
+    wmax = max((w for w, _ in worst), default=math.nan)
+    line(
+        not bad and bool(worst),
+        f"TLS worst |error| after 300 s ≤ 1 % on every run: {len(worst) - len(bad)}/{len(worst)}"
+        f" runs (largest {wmax:.2f} %)",
+    )
+    cov, n = coverage(tls)
+    line(cov >= 0.9, f"TLS ±2σ coverage of VALID reports: {100 * cov:.1f} % of {n} (goal ≥ 90 %)")
+
+    def mean_low3(method: str) -> float:
+        vals = [
+            abs(e)
+            for r in grid.get(method, [])
+            if r.task.profile == "low" and r.task.noise == 3.0
+            for t, e in zip(r.t, r.err, strict=True)
+            if t >= 200
+        ]
+        return statistics.fmean(vals) if vals else math.nan
+
+    mt, mr = mean_low3("tls"), mean_low3("rls")
+    line(
+        mt < mr,
+        f"low dynamics, noise 3, mean |error| after 200 s: TLS {mt:.2f} % vs RLS {mr:.2f} %"
+        " (goal TLS < RLS)",
+    )
+    if lc:
+        ok_runs = 0
+        for r in lc:
+            t_lc = r.task.load_change[0]
+            flagged = any(
+                s == "LOAD_CHANGE" and t >= t_lc for t, s in zip(r.t, r.status, strict=True)
+            )
+            back = time_within(r, 1.0, t_lc)
+            ok_runs += flagged and back is not None and back - t_lc <= 300.0
+        line(
+            ok_runs == len(lc),
+            f"+300 kg at 300 s flagged LOAD_CHANGE and within 1 % of the new mass within 300 s:"
+            f" {ok_runs}/{len(lc)} runs",
+        )
+    line(wall_s <= 600.0, f"benchmark wall time {wall_s:.0f} s (goal < 600 s on 2 cores)")
+    for method, runs in grid.items():
+        if method == "tls":
+            continue
+        vals = [abs(e) for r in runs for t, e in zip(r.t, r.err, strict=True) if t >= 200]
+        c, n2 = coverage(runs)
+        out.append(
+            f"  (for comparison {method.upper()}: median |error| after 200 s "
+            f"{statistics.median(vals) if vals else math.nan:.2f} %, worst after 300 s "
+            f"{max((worst_after(r, 300) for r in runs), default=math.nan):.2f} %, "
+            f"coverage {100 * c:.1f} % of {n2})"
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (5)")
+    ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--no-load-change", action="store_true")
+    ap.add_argument("--json", metavar="PATH", help="write every run's reports here")
+    ap.add_argument(
+        "--variant",
+        choices=sorted(VARIANTS),
+        default="physics",
+        help="simulator variant, to diagnose a missed goal (default: physics)",
+    )
+    ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
+    ap.add_argument("--profile", action="append", choices=PROFILES, help="profiles (both)")
+    args = ap.parse_args(argv)
+
+    tasks = [
+        Task(m, p, nz, s, args.duration, ("tls", "rls"), variant=args.variant)
+        for p in (args.profile or PROFILES)
+        for nz in (args.noise or NOISES)
+        for m in MASSES
+        for s in range(1, args.seeds + 1)
+    ]
+    lc_tasks = (
+        []
+        if args.no_load_change
+        else [
+            Task(m, p, 1.0, 101, max(args.duration, 600.0), ("tls",), (300.0, 300.0), args.variant)
+            for p in (args.profile or PROFILES)
+            for m in MASSES
+        ]
+    )
+    wall0 = time.perf_counter()
+    results: list[RunResult] = []
+    done = 0
+    total = len(tasks) + len(lc_tasks)
+    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
+    with ctx.Pool(args.jobs) as pool:
+        for res in pool.imap_unordered(_run, lc_tasks + tasks):
+            results.extend(res)
+            done += 1
+            print(f"\r{done}/{total} drives", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    wall = time.perf_counter() - wall0
+
+    grid: dict[str, list[RunResult]] = {}
+    lc: list[RunResult] = []
+    for r in results:
+        if r.task.load_change:
+            lc.append(r)
+        else:
+            grid.setdefault(r.method, []).append(r)
+    print(
+        f"bench_accuracy: {len(tasks)} drives × {len(tasks[0].methods) if tasks else 0} "
+        f"estimators + {len(lc_tasks)} load-change drives, {args.duration:g} s each, "
+        f"simulator variant {args.variant}, wall {wall:.0f} s"
+    )
+    sim_s = sum(r.sim_s for r in results if r.method in ("tls",)) / max(1, len(tasks) + len(lc))
+    rep_s = statistics.fmean([r.replay_s for r in results]) if results else math.nan
+    print(f"mean simulate {sim_s:.1f} s, mean replay {rep_s:.1f} s per drive (per process)")
+    for method in ("tls", "rls"):
+        if method in grid:
+            print(
+                f"\n== {method.upper()}: error % at 100/200/300/600 s, worst |error| after "
+                "200/300 s, time to stay within 1 %, ±2σ coverage of VALID reports"
+            )
+            print(table(grid[method]))
+    if lc:
+        print("\n== load change +300 kg at 300 s (TLS, noise 1)")
+        print(lc_table(sorted(lc, key=lambda r: (r.task.profile, r.task.mass))))
+    print("\n== goals")
+    print("\n".join(goals(grid, lc, wall)))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump([{**asdict(r), "task": asdict(r.task)} for r in results], fh, allow_nan=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
