@@ -76,9 +76,9 @@ def test_daemon_loses_no_frame_and_converges(rig, drive) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="core: Pipeline.poll(now) between feeds changes later estimates (block boundaries "
-    "follow the poll times: batches of 100 frames + a poll every 0.3 s end ~1.3 kg away from the "
-    "same frames without polls, 120 s drive) - reported to the chain helper",
+    reason="core: MassEstimator.update() depends on how the same rows are split across calls "
+    "(Pipeline.poll between feeds splits them differently: identical rows, ~1.3 kg apart after "
+    "120 s; one call vs 53 vs 192 vs row by row all differ) - reported to the estimator helper",
 )
 def test_daemon_estimates_like_a_direct_replay(rig, drive) -> None:
     r = _live(rig, drive)
