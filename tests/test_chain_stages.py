@@ -343,3 +343,21 @@ def test_overrun_torque_divides_by_the_efficiency() -> None:
     assert m[0] == pytest.approx(-50 * 9 / (0.95 * 0.33))
     e = tractive_force_engine_power(np.array([-10.0]), np.array([200.0]), np.array([20.0]), 0.9, 2)
     assert e[0] == pytest.approx(-10 * 200 / (0.9 * 20))
+
+
+def test_group_sources_share_timestamps_and_skip_unusable_values() -> None:
+    from canmass.core.align import add_group_samples
+
+    st = AlignState(100.0, np.array([0.5, 0.025]), groups=[[0, 1]])
+    ts = np.array([0.001, 0.011, 0.021, 0.031])
+    vals = np.array([[1.0, 10.0], [2.0, np.nan], [3.0, np.nan], [4.0, 13.0]])
+    add_group_samples(st, 0, ts, vals)
+    blk = align(st, 1, 5)  # ticks 0.01 .. 0.04
+    np.testing.assert_allclose(blk.values[:, 0], [1, 2, 3, 4])
+    np.testing.assert_allclose(blk.values[:, 1], [10, 10, 10, 13])  # NaN: no update
+    # column 1 ages from its last usable sample (0.001): stale at 0.03 (age 0.029 > 0.025)
+    np.testing.assert_array_equal(blk.fresh[:, 1], [True, True, False, True])
+    add_group_samples(st, 0, np.array([0.041]), np.array([[5.0, np.nan]]))
+    blk = align(st, 5, 7)
+    np.testing.assert_allclose(blk.values[:, 1], [13, 13])
+    assert st.last_ts[1] == pytest.approx(0.031) and st.last_ts[0] == pytest.approx(0.041)

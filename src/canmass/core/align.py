@@ -4,13 +4,18 @@ The grid is driven by the frames' timestamps only: tick ``k`` is at ``t = k / ra
 frames' own time base. A tick takes, per source, the newest sample with ``ts <= t`` (zero-order
 hold); a source whose newest sample is older than its timeout is *stale* at that tick.
 Samples that arrive late (their timestamp at or before an already aligned tick, or before an
-earlier sample of the same source) are applied at the next tick instead of rewriting the past;
+earlier sample of the same message) are applied at the next tick instead of rewriting the past;
 they are counted. Large jumps (backwards or forwards) are the pipeline's business: it calls
 ``reset`` and starts a new segment.
+
+Sources decoded from the same message share their timestamps: they form a *group* that is
+searched once. A value marked not-ok (out of range) does not update its source: the source
+keeps its previous value and age.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,10 +23,14 @@ import numpy as np
 
 @dataclass
 class AlignState:
-    """Per-source hold values and the samples not aligned yet (state passed between calls)."""
+    """Per-source hold values and the samples not aligned yet (state passed between calls).
+
+    ``groups`` lists the source columns of each group (default: one group per source).
+    """
 
     rate_hz: float
     timeouts_s: np.ndarray  #: per source
+    groups: Sequence[Sequence[int]] | None = None
     last_value: np.ndarray = field(init=False)
     last_ts: np.ndarray = field(init=False)
     t_done: float = -np.inf  #: time of the last aligned tick
@@ -31,10 +40,14 @@ class AlignState:
 
     def __post_init__(self) -> None:
         n = len(self.timeouts_s)
+        if self.groups is None:
+            self.groups = [[j] for j in range(n)]
+        self.groups = [list(g) for g in self.groups]
+        self._cols = [np.array(g, dtype=np.int64) for g in self.groups]
         self.last_value = np.full(n, np.nan)
         self.last_ts = np.full(n, -np.inf)
-        self.pend_ts = [[] for _ in range(n)]
-        self.pend_val = [[] for _ in range(n)]
+        self.pend_ts = [[] for _ in self.groups]
+        self.pend_val = [[] for _ in self.groups]
 
     @property
     def width(self) -> int:
@@ -48,18 +61,25 @@ class AlignState:
     def newest_ts(self) -> np.ndarray:
         """Per source, the newest timestamp seen (aligned or pending)."""
         out = self.last_ts.copy()
-        for j, lst in enumerate(self.pend_ts):
+        for g, lst in enumerate(self.pend_ts):
             for a in lst:
                 if len(a):
-                    out[j] = max(out[j], float(a.max()))
+                    out[self._cols[g]] = np.maximum(out[self._cols[g]], float(a.max()))
         return out
 
 
-def add_samples(state: AlignState, col: int, ts: np.ndarray, values: np.ndarray) -> None:
-    """Queue samples of source ``col`` (any order; late ones are clamped when aligned)."""
+def add_group_samples(state: AlignState, group: int, ts: np.ndarray, values: np.ndarray) -> None:
+    """Queue samples of a group: ``values`` (n, len(group)), NaN where a value is not to be used."""
     if len(ts):
-        state.pend_ts[col].append(ts)
-        state.pend_val[col].append(values)
+        state.pend_ts[group].append(np.asarray(ts, dtype=np.float64))
+        state.pend_val[group].append(np.asarray(values, dtype=np.float64).reshape(len(ts), -1))
+
+
+def add_samples(state: AlignState, col: int, ts: np.ndarray, values: np.ndarray) -> None:
+    """Queue samples of source ``col`` (which must be a group of its own)."""
+    assert state.groups is not None
+    g = next(i for i, grp in enumerate(state.groups) if list(grp) == [col])
+    add_group_samples(state, g, ts, np.asarray(values).reshape(-1, 1))
 
 
 @dataclass
@@ -78,40 +98,63 @@ def align(state: AlignState, k0: int, k1: int) -> AlignedBlock:
     t = k / state.rate_hz
     n, w = len(k), state.width
     values = np.empty((n, w))
-    fresh = np.empty((n, w), dtype=bool)
+    ages = np.empty((n, w))
     t_last = t[-1] if n else state.t_done
     floor = np.nextafter(state.t_done, np.inf) if np.isfinite(state.t_done) else -np.inf
-    for j in range(w):
-        if state.pend_ts[j]:
-            ts = np.concatenate(state.pend_ts[j])
-            val = np.concatenate(state.pend_val[j])
-            eff = np.maximum.accumulate(np.maximum(ts, floor))
-            state.late += int(np.count_nonzero(eff != ts))
+    for g, cols in enumerate(state._cols):
+        if not state.pend_ts[g]:
+            if n:
+                values[:, cols] = state.last_value[cols]
+                ages[:, cols] = t[:, None] - state.last_ts[cols]
+            continue
+        ts = np.concatenate(state.pend_ts[g])
+        val = np.concatenate(state.pend_val[g])
+        eff = np.maximum.accumulate(np.maximum(ts, floor))
+        state.late += int(np.count_nonzero(eff != ts))
+        m = len(eff)
+        # per column: the index of the newest usable sample at or before each sample
+        valid = ~np.isnan(val)
+        if valid.all():
+            src_i = None
         else:
-            ts = eff = val = np.empty(0)
+            pos = np.where(valid, np.arange(m)[:, None], -1)
+            src_i = np.maximum.accumulate(pos, axis=0)
+        used = int(np.searchsorted(eff, t_last, side="right"))
         if n:
             idx = np.searchsorted(eff, t, side="right") - 1
             have = idx >= 0
             ic = np.maximum(idx, 0)
-            if len(eff):
-                v = np.where(have, val[ic], state.last_value[j])
-                lts = np.where(have, eff[ic], state.last_ts[j])
+            if src_i is None:
+                v = val[ic]
+                lts = np.broadcast_to(eff[ic][:, None], v.shape)
+                v = np.where(have[:, None], v, state.last_value[cols])
+                lts = np.where(have[:, None], lts, state.last_ts[cols])
             else:
-                v = np.full(n, state.last_value[j])
-                lts = np.full(n, state.last_ts[j])
-            values[:, j] = v
-            fresh[:, j] = (t - lts) <= state.timeouts_s[j] + 1e-9
-        used = int(np.searchsorted(eff, t_last, side="right")) if len(eff) else 0
+                si = src_i[ic]  # (n, k): sample index per column, -1 = none in this batch
+                ok = have[:, None] & (si >= 0)
+                sic = np.maximum(si, 0)
+                v = np.where(ok, np.take_along_axis(val, sic, axis=0), state.last_value[cols])
+                lts = np.where(ok, eff[sic], state.last_ts[cols])
+            values[:, cols] = v
+            ages[:, cols] = t[:, None] - lts
         if used:
-            state.last_value[j] = val[used - 1]
-            state.last_ts[j] = eff[used - 1]
-        if used < len(eff):
+            last = used - 1
+            if src_i is None:
+                state.last_value[cols] = val[last]
+                state.last_ts[cols] = eff[last]
+            else:
+                si = src_i[last]
+                okc = si >= 0
+                state.last_value[cols[okc]] = val[si[okc], np.flatnonzero(okc)]
+                state.last_ts[cols[okc]] = eff[si[okc]]
+        if used < m:
             # keep the unaligned rest; store the clamped times so ordering stays monotone
-            state.pend_ts[j] = [eff[used:].copy()]
-            state.pend_val[j] = [val[used:].copy()]
+            state.pend_ts[g] = [eff[used:].copy()]
+            state.pend_val[g] = [val[used:].copy()]
         else:
-            state.pend_ts[j] = []
-            state.pend_val[j] = []
+            state.pend_ts[g] = []
+            state.pend_val[g] = []
+    fresh = ages <= state.timeouts_s[None, :] + 1e-9
     if n:
         state.t_done = float(t_last)
     return AlignedBlock(k, t, values, fresh)

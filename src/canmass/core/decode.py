@@ -279,9 +279,9 @@ class DecodedBlock:
     failed: int = 0
 
 
-def _words(datas: list, n: int) -> np.ndarray:
+def _words(datas: list, n: int, lens: np.ndarray) -> np.ndarray:
     """The first 8 bytes of each frame (zero padded) as little-endian uint64."""
-    if all(len(d) == 8 for d in datas):
+    if bool((lens == 8).all()):
         buf = b"".join(datas)
     else:
         buf = b"".join(bytes(d[:8]).ljust(8, b"\0") for d in datas)
@@ -319,11 +319,12 @@ def decode_block(mp: MessagePlan, ts: list[float], datas: list) -> DecodedBlock:
     if short:
         tsa = tsa[keep]
         datas = [d for d, kk in zip(datas, keep, strict=True) if kk]
+        lens = lens[keep]
         n = len(datas)
     if n == 0:
         return DecodedBlock(tsa, np.zeros((0, k)), np.zeros((0, k), bool), short)
     if mp.fast:
-        le = _words(datas, n)
+        le = _words(datas, n, lens)
         be = le.byteswap() if any(c.big_endian for c in mp.codecs) else None
         phys = np.empty((n, k))
         for j, c in enumerate(mp.codecs):

@@ -26,7 +26,7 @@ import numpy as np
 
 from canmass.config import WHEEL_ROLES, Config, ConfigError, load_config
 from canmass.core import filter as lowpass
-from canmass.core.align import AlignState, add_samples, align
+from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
 from canmass.core.regress import Regressor, RegressState, rotating_mass
@@ -47,7 +47,8 @@ class _Slot:
     """Pending frames of one configured message."""
 
     plan: MessagePlan
-    cols: tuple[int, ...]  #: aligner column of each codec
+    cols: tuple[int, ...]  #: aligner column of each codec (-1: not used)
+    group: int = 0  #: the aligner group of this message
     ts: list[float] = field(default_factory=list)
     data: list[Any] = field(default_factory=list)
     frames: int = 0
@@ -143,13 +144,17 @@ class Pipeline:
         self._keys = keys
         timeouts = np.array([cfg.timeout_s(r) for r, _ in keys])
         self._required = np.array([r not in OPTIONAL_ROLES for r, _ in keys])
-        self._align = AlignState(self.rate, timeouts)
         self._slots: dict[int, _Slot] = {}
+        groups: list[list[int]] = []
         for fid, mp in plan.messages.items():
             cols = tuple(self._col.get(c.key, -1) for c in mp.codecs)
             if any(c >= 0 for c in cols):
-                self._slots[fid] = _Slot(mp, cols)
+                self._slots[fid] = _Slot(mp, cols, group=len(groups))
+                groups.append([c for c in cols if c >= 0])
+        self._align = AlignState(self.rate, timeouts, groups)
         self.ids = frozenset(self._slots)
+        #: id -> (pending timestamps, pending payloads, extended?): the per-frame lookup
+        self._hot = {fid: (sl.ts, sl.data, sl.plan.extended) for fid, sl in self._slots.items()}
 
         self.sos = lowpass.design(cfg.filter, self.rate)
         self.noise_std = column_noise_std(cfg, self.sos)
@@ -216,50 +221,67 @@ class Pipeline:
     def feed(self, msgs: Iterable[FrameLike]) -> list[Estimate]:
         """Consume frames; return one estimate per output boundary of data time crossed."""
         out: list[Estimate] = []
-        slots = self._slots
+        hot = self._hot
         c = self.counters
         last = self._last_ts
         nb = self._next_boundary
         gap = self.gap_s
+        pend = self._pending
+        maxp = self._max_pending
         n_frames = n_unknown = 0
         for m in msgs:
             n_frames += 1
-            slot = slots.get(m.arbitration_id)
-            if slot is None:
+            h = hot.get(m.arbitration_id)
+            if h is None:
                 if m.is_error_frame:
                     c["error"] += 1
                 else:
                     n_unknown += 1
                 continue
-            if m.is_error_frame:
-                c["error"] += 1
-                continue
-            if m.is_remote_frame:
-                c["remote"] += 1
-                continue
-            if m.is_extended_id != slot.plan.extended:
-                c["wrong_format"] += 1
+            if m.is_error_frame or m.is_remote_frame or m.is_extended_id is not h[2]:
+                self._pending = pend
+                self._reject(m, h[2])
+                pend = self._pending
                 continue
             ts = m.timestamp
             if ts >= nb or ts - last > gap or last - ts > gap:
                 self._last_ts = last
+                self._pending = pend
                 self._time_event(ts, out)
                 nb = self._next_boundary
                 last = self._last_ts
+                pend = self._pending
             if ts > last:
                 last = ts
-            slot.ts.append(ts)
-            slot.data.append(m.data)
-            self._pending += 1
-            if self._pending >= self._max_pending:
+            h[0].append(ts)
+            h[1].append(m.data)
+            pend += 1
+            if pend >= maxp:
                 self._last_ts = last
                 self._advance(self._tick_ceil(last))
+                pend = 0
         self._last_ts = last
+        self._pending = pend
         c["frames"] += n_frames
         c["unknown_id"] += n_unknown
         if last > -math.inf:
             self.last_data_ts = last
         return out
+
+    def _reject(self, m: FrameLike, extended: bool) -> None:
+        """The rare path of ``feed`` for a configured id: error, remote or wrong-format frames."""
+        c = self.counters
+        if m.is_error_frame:
+            c["error"] += 1
+        elif m.is_remote_frame:
+            c["remote"] += 1
+        elif bool(m.is_extended_id) != extended:
+            c["wrong_format"] += 1
+        else:  # an is_extended_id that is truthy but not a bool: accept the frame
+            h = self._hot[m.arbitration_id]
+            h[0].append(m.timestamp)
+            h[1].append(m.data)
+            self._pending += 1
 
     def poll(self, now: float) -> Estimate:
         """The estimate at ``now`` (frames' time base); ``STALE`` when inputs timed out."""
@@ -407,12 +429,13 @@ class Pipeline:
             if not slot.ts:
                 continue
             ts, data = slot.ts, slot.data
-            slot.ts, slot.data = [], []
             n = len(ts)
             slot.frames += n
             slot.first_ts = min(slot.first_ts, ts[0])
             slot.last_ts = max(slot.last_ts, ts[-1])
             blk = decode_block(slot.plan, ts, data)
+            ts.clear()  # in place: the per-frame lookup holds these lists
+            data.clear()
             slot.short += blk.short
             slot.out_of_range += blk.out_of_range
             slot.failed += blk.failed
@@ -420,14 +443,12 @@ class Pipeline:
             c["out_of_range"] += blk.out_of_range
             c["decode_failed"] += blk.failed
             c["decoded"] += n - blk.short
-            for j, col in enumerate(slot.cols):
-                if col < 0:
-                    continue
-                ok = blk.ok[:, j]
-                if ok.all():
-                    add_samples(self._align, col, blk.ts, blk.values[:, j])
-                else:
-                    add_samples(self._align, col, blk.ts[ok], blk.values[ok, j])
+            use = [j for j, col in enumerate(slot.cols) if col >= 0]
+            vals = blk.values[:, use]
+            ok = blk.ok[:, use]
+            if not ok.all():
+                vals = np.where(ok, vals, np.nan)
+            add_group_samples(self._align, slot.group, blk.ts, vals)
         self._pending = 0
 
     def _advance(self, k_end: int) -> None:
