@@ -42,6 +42,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _check_writable_format(path: str) -> str | None:
+    """A one-line reason when python-can cannot write a log with this name's extension."""
+    from pathlib import Path
+
+    from can.io.logger import MESSAGE_WRITERS
+
+    suffixes = [x.lower() for x in Path(path).suffixes]
+    if suffixes and suffixes[-1] == ".gz":
+        suffixes = suffixes[:-1]
+    if not suffixes or suffixes[-1] not in MESSAGE_WRITERS:
+        known = ", ".join(sorted(MESSAGE_WRITERS))
+        return f"--out {path}: unknown log format (known extensions: {known}, optionally .gz)"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     def fail(msg: str) -> int:
         print(f"canmass simulate: {msg}", file=sys.stderr)
@@ -64,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
         db = load_dbc(cfg.dbc).db
     except DbcError as e:
         return fail(str(e))
+    err = _check_writable_format(args.out)
+    if err:
+        return fail(err)
     try:
         changes = resolve_load_changes(args.mass, [parse_load_change(x) for x in args.load_change])
     except ValueError as e:

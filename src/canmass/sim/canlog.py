@@ -390,7 +390,7 @@ def write_frames(frames: Frames, path: str | Path) -> None:
 
     try:
         logger = can.Logger(str(p))
-    except ValueError as e:
+    except (ValueError, ImportError, NotImplementedError) as e:  # unknown format, missing extra
         raise ValueError(f"{p}: {e}") from None
     try:
         for m in frames.can_messages():

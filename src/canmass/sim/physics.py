@@ -8,13 +8,21 @@ the full force balance of eq. 11 plus what the estimator's model does not know:
     F_road − F_brake = m g f_r cos α + m g sin α + (m + m_rot) a + c_x ρ/2 A (v + w)|v + w|
                        + F_corner
 
-with wind ``w`` (steady wind along the heading plus gusts) and the cornering resistance
+(``driving_resistance`` is eq. 11 itself; the hot loop inlines it for speed) with wind ``w``
+(steady wind along the heading plus gusts) and the cornering resistance
 ``F_corner = m a_y² / (c_α g)`` of the tyres' slip angles in bends. Because the loop integrates
 ``a`` from exactly this balance, every 1 kHz sample of the returned ``Drive`` satisfies it.
 
 Drivetrain efficiency acts in the direction of the power flow: in traction the wheels receive
 ``η`` of the clutch power, in overrun (engine braking, regeneration) the clutch receives ``η`` of
-the wheel power. The sensors (noise, quantisation, CAN timing) live in ``canmass.sim.can``.
+the wheel power. The sensors (noise, quantisation, CAN timing) live in ``canmass.sim.canlog``.
+
+Disturbances (``DriveSpec.disturbances``): a steady wind of 0–5 m/s from a random direction (its
+along-road part changes in bends) plus Ornstein-Uhlenbeck gusts and a few discrete gusts; bends
+with cornering resistance, lateral acceleration and the matching left/right wheel speeds; wheel
+spin on hard accelerations in ``high`` (12 % of the drive force lost, 6–15 % slip); an
+accelerometer mounting bias of ~0.02 m/s². Not modelled: body pitch, dynamic axle load transfer,
+speed-dependent rolling resistance, torque-converter slip, clutch slip beyond launches.
 """
 
 from __future__ import annotations
@@ -166,7 +174,7 @@ class Drive:
     @property
     def a_can(self) -> np.ndarray:
         """What an ideal accelerometer reads: a + g sin α (eq. 14), plus its mounting bias."""
-        return self.a + G * np.sin(self.grade) + self.accel_bias
+        return accelerometer(self.a, self.grade, self.accel_bias)
 
     def model_residual(self, cfg: Config) -> np.ndarray:
         """F_road − F_brake − eq. 11 with the true parameters and still air, without cornering.
@@ -175,10 +183,43 @@ class Drive:
         disturbances (wind, cornering) the estimator's model does not contain.
         """
         area = cfg.vehicle.frontal_area_m2
-        r = self.f_road - self.f_brake
-        r = r - self.mass * G * (self.f_r * np.cos(self.grade) + np.sin(self.grade))
-        r = r - (self.mass + self.m_rot) * self.a
-        return r - self.c_x * self.rho / 2 * area * self.v**2
+        return (self.f_road - self.f_brake) - driving_resistance(
+            self.mass, self.grade, self.f_r, self.m_rot, self.a, self.c_x, self.rho, area, self.v
+        )
+
+
+def driving_resistance(
+    mass: np.ndarray | float,
+    grade: np.ndarray | float,
+    f_r: float,
+    m_rot: np.ndarray | float,
+    a_x: np.ndarray | float,
+    c_x: float,
+    rho: np.ndarray | float,
+    area: float,
+    v: np.ndarray | float,
+) -> np.ndarray | float:
+    """Eq. (11): m g f_r cos α + m g sin α + (m + m_rot) a_x + c_x ρ/2 A v² (still air)."""
+    return (
+        mass * G * (f_r * np.cos(grade) + np.sin(grade))
+        + (mass + m_rot) * a_x
+        + c_x * rho / 2.0 * area * v * v
+    )
+
+
+def rotating_mass(inertia_kgm2: np.ndarray | float, radius: float) -> np.ndarray | float:
+    """Eq. (12): m_rot = J_red,i / r_dyn²."""
+    return inertia_kgm2 / (radius * radius)
+
+
+def accelerometer(a_x: np.ndarray, grade: np.ndarray, bias: float = 0.0) -> np.ndarray:
+    """Eq. (14) read backwards: the sensor feels a_x + g sin α (plus its mounting bias)."""
+    return a_x + G * np.sin(grade) + bias
+
+
+def air_density(pressure_pa: np.ndarray | float, temperature_k: float) -> np.ndarray | float:
+    """Eq. (15): ρ = p / (R_s,dry T)."""
+    return pressure_pa / (R_DRY_AIR * temperature_k)
 
 
 def _choose_gear(pt: Powertrain, v: float, r: float, target_rpm: float) -> int:
@@ -243,7 +284,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     else:
         temp_k = cfg.environment.air_temperature_k
         pressure_s = np.full_like(road.elevation_m, cfg.environment.air_pressure_pa)
-    rho_s = pressure_s / (R_DRY_AIR * temp_k)
+    rho_s = air_density(pressure_s, temp_k)
     kaero_s = c_x * rho_s / 2.0 * area
     sin_s = np.sin(road.grade)
     cos_s = np.cos(road.grade)
@@ -584,7 +625,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     wind = w_road[idx_a] + gust[:n]
     mass = rep(np.asarray(rec_mass), SUB)
     j_rot_a = rep(np.asarray(rec_jrot), SUB)
-    m_rot = j_rot_a / (r * r)
+    m_rot = rotating_mass(j_rot_a, r)
     fd_a = rep(np.asarray(rec_fd), SUB)
     loss_a = rep(np.asarray(rec_loss), SUB)
     f_road_a = fd_a * (1.0 - loss_a)
