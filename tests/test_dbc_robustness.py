@@ -214,6 +214,8 @@ def test_honda_generated_dbc_warnings_point_into_the_include(opendbc) -> None:  
         ("mazda_2017", "starts with a digit"),
         ("toyota_radar_dsu_tssp", "not ended by ';'"),
         ("ford_lincoln_base_pt", None),
+        # composed by opendbc's own generator (an include produced by a generator script)
+        ("chrysler_ram_dt_generated", "number written without a leading 0"),
     ],
 )
 def test_opendbc_files_load_with_the_expected_warning(
