@@ -154,3 +154,14 @@ def test_equation_error_adaptation_removes_tls_overcorrection() -> None:
     assert adapted.kappa == pytest.approx(1.0, abs=1e-3)
     assert abs(adapted.x[1] / 2000 - 1) < 0.005
     assert plain.x[1] / 2000 - 1 > 0.01
+
+
+@pytest.mark.parametrize("adapt", [False, True])
+def test_fast_solution_path_equals_full_result(adapt) -> None:
+    A, B = _noisy(13, 500)
+    A = A.copy()
+    B = B + np.random.default_rng(1).normal(0, 150.0, 500)  # equation error for the adaptation
+    inc = IncrementalTLS(3, STD, (0,), adapt_output=adapt)
+    inc.update(A, B)
+    fast = inc.solution
+    np.testing.assert_allclose(fast, inc.result().x, rtol=1e-12)

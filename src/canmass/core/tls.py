@@ -21,13 +21,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dgeqrf as _dgeqrf
 
 __all__ = [
     "IncrementalTLS",
     "TlsColumns",
     "TlsSolution",
+    "output_scale",
     "solve_from_r",
+    "solve_x_from_r",
     "tls",
     "tls_solve",
     "validate_rows",
@@ -192,18 +194,25 @@ def solve_from_r(
     last column of ``R`` — no re-factorisation), iterated to ``κ = 1``. With ``κ ≤ 1`` nothing
     changes. This is this project's choice; the paper assumes the noise model is right.
     """
-    if not adapt_output:
-        return _solve_scaled(R, cols, weight, 1.0)
-    sol = _solve_scaled(R, cols, weight, 1.0)
-    if sol.kappa <= 1.0:
-        return sol
-    # find c with κ(c) = 1 (κ decreases with c): secant on (log c, log κ), kept in a bracket
-    x0, f0 = 0.0, math.log(sol.kappa)
+    if weight <= cols.n:
+        raise ValueError(f"need more rows than unknowns ({cols.n}), have {weight:g}")
+    _check_rank(R, cols)
+    c = output_scale(R, cols, weight) if adapt_output else 1.0
+    return _solve_scaled(R, cols, weight, c, checked=True)
+
+
+def output_scale(R: np.ndarray, cols: TlsColumns, weight: float) -> float:
+    """Factor ``c ≥ 1`` on the output's noise std making ``κ = 1`` (see :func:`solve_from_r`)."""
+    kappa, norm2 = _kappa(R, cols, weight, 1.0)
+    if kappa <= 1.0:
+        return 1.0
+    # κ(c) decreases with c: secant on (log c, log κ), kept inside a bracket
+    x0, f0 = 0.0, math.log(kappa)
     lo, hi = 0.0, math.inf  # log c with κ > 1, with κ < 1
-    x1 = 0.5 * math.log(1.0 + (sol.kappa - 1.0) * sol.norm2)
+    x1 = 0.5 * math.log(1.0 + (kappa - 1.0) * norm2)
     for _ in range(60):
-        sol = _solve_scaled(R, cols, weight, math.exp(x1))
-        f1 = math.log(sol.kappa) if sol.kappa > 0 else -math.inf
+        kappa, norm2 = _kappa(R, cols, weight, math.exp(x1))
+        f1 = math.log(kappa) if kappa > 0 else -math.inf
         if abs(f1) <= 1e-10:
             break
         if f1 > 0:
@@ -214,10 +223,58 @@ def solve_from_r(
         if not (lo < x2 < hi):
             x2 = 0.5 * (lo + hi) if math.isfinite(hi) else lo + 1.0
         x0, f0, x1 = x1, f1, x2
-    return sol
+    return math.exp(x1)
 
 
-def _solve_scaled(R: np.ndarray, cols: TlsColumns, weight: float, c: float) -> TlsSolution:
+def solve_x_from_r(
+    R: np.ndarray, cols: TlsColumns, weight: float, adapt_output: bool = False
+) -> np.ndarray:
+    """Only ``x`` of :func:`solve_from_r` (same checks and result), without the covariance."""
+    n = cols.n
+    p = len(cols.exact)
+    if weight <= n:
+        raise ValueError(f"need more rows than unknowns ({n}), have {weight:g}")
+    _check_rank(R, cols)
+    c = output_scale(R, cols, weight) if adapt_output else 1.0
+    t = R[p:, p:]
+    if c != 1.0:
+        t = t.copy()
+        t[:, -1] /= c
+    y2, _, _ = _tls_block(t, n - p)
+    y = np.empty(n)
+    y[p:] = y2
+    if p:
+        y[:p] = np.linalg.solve(R[:p, :p], R[:p, n] / c - R[:p, p:n] @ y2)
+    perm = cols.perm[:n]
+    x = np.empty(n)
+    x[perm] = y * (cols.scale[n] * c) / cols.scale[perm]
+    return x
+
+
+def _check_rank(R: np.ndarray, cols: TlsColumns) -> None:
+    """Rank test of the input part of ``R``: a rank-deficient ``A`` gives a (numerically) zero
+    pivot on the diagonal of its triangular factor (``det R_A = Π r_ii``)."""
+    d = np.abs(np.diagonal(R)[: cols.n])
+    top = float(d.max()) if d.size else 0.0
+    if not np.all(np.isfinite(R)) or top == 0.0 or float(d.min()) <= RANK_RTOL * top:
+        raise ValueError("input columns are rank deficient (collinear or constant regressors)")
+
+
+def _kappa(R: np.ndarray, cols: TlsColumns, weight: float, c: float) -> tuple[float, float]:
+    """``(κ, 1+‖y‖²)`` of the TLS block with the output std multiplied by ``c``."""
+    n = cols.n
+    p = len(cols.exact)
+    if weight <= n:
+        raise ValueError(f"need more rows than unknowns ({n}), have {weight:g}")
+    t = R[p:, p:].copy()
+    t[:, -1] /= c
+    _, lam, norm2 = _tls_block(t, n - p)
+    return lam / (weight - n), norm2
+
+
+def _solve_scaled(
+    R: np.ndarray, cols: TlsColumns, weight: float, c: float, checked: bool = False
+) -> TlsSolution:
     """:func:`solve_from_r` with the output column's noise std multiplied by ``c``."""
     if c != 1.0:
         R = R.copy()
@@ -227,15 +284,14 @@ def _solve_scaled(R: np.ndarray, cols: TlsColumns, weight: float, c: float) -> T
     if weight <= n:
         raise ValueError(f"need more rows than unknowns ({n}), have {weight:g}")
     ra = R[:, :n]
-    sa = np.linalg.svd(ra, compute_uv=False)
-    if not np.all(np.isfinite(sa)) or sa[0] == 0.0 or sa[-1] <= RANK_RTOL * sa[0]:
-        raise ValueError("input columns are rank deficient (collinear or constant regressors)")
+    if not checked:
+        _check_rank(R, cols)
     y2, lam, norm2 = _tls_block(R[p:, p:], n - p)
     y = np.empty(n)
     y[p:] = y2
     if p:
         rhs = R[:p, n] - R[:p, p:n] @ y2
-        y[:p] = solve_triangular(R[:p, :p], rhs)
+        y[:p] = np.linalg.solve(R[:p, :p], rhs)
     # classical covariance in scaled coordinates: (R_AᵀR_A − λ·D0)⁻¹ · σ_e²
     d0 = np.zeros(n)
     d0[p:] = 1.0
@@ -275,8 +331,13 @@ def _solve_scaled(R: np.ndarray, cols: TlsColumns, weight: float, c: float) -> T
 
 
 def _qr_r(z: np.ndarray, size: int) -> np.ndarray:
-    """Upper-triangular ``size×size`` factor R with ``RᵀR = zᵀz`` (zero-padded for few rows)."""
-    r = np.linalg.qr(z, mode="r")
+    """Upper-triangular ``size×size`` factor R with ``RᵀR = zᵀz`` (zero-padded for few rows).
+
+    Householder QR (LAPACK ``dgeqrf``) without forming Q."""
+    qr, _, _, info = _dgeqrf(z)
+    if info != 0:
+        raise ValueError(f"QR factorisation failed (LAPACK info {info})")
+    r = np.triu(qr[:size])
     if r.shape[0] < size:
         r = np.vstack([r, np.zeros((size - r.shape[0], size))])
     return r
@@ -369,6 +430,7 @@ class IncrementalTLS:
         self.weight = 0.0  #: sum of the row weights (effective rows; = n_rows for λ = 1)
         self._cache: TlsSolution | None = None
         self._cache_err: str | None = None
+        self._x: np.ndarray | None = None
 
     @property
     def exact_columns(self) -> tuple[int, ...]:
@@ -393,6 +455,7 @@ class IncrementalTLS:
         self.n_rows += k
         self._cache = None
         self._cache_err = None
+        self._x = None
 
     def result(self) -> TlsSolution:
         """The current :class:`TlsSolution`; raises ``ValueError`` while not solvable."""
@@ -414,9 +477,18 @@ class IncrementalTLS:
 
     @property
     def solution(self) -> np.ndarray | None:
-        """Current ``x`` (copy) or ``None`` while not solvable."""
-        r = self._maybe()
-        return None if r is None else r.x.copy()
+        """Current ``x`` (copy) or ``None`` while not solvable (no covariance is computed)."""
+        if self._cache is not None:
+            return self._cache.x.copy()
+        if self._cache_err is not None:
+            return None
+        if self._x is None:
+            try:
+                self._x = solve_x_from_r(self.R, self.cols, self.weight, self.adapt_output)
+            except ValueError as e:
+                self._cache_err = str(e)
+                return None
+        return self._x.copy()
 
     @property
     def covariance(self) -> np.ndarray | None:

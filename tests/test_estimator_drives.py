@@ -1,0 +1,98 @@
+"""Estimator on synthetic drives: honest uncertainty (Monte Carlo) and load changes.
+
+Drives come from ``estimator_synth.drive`` (longitudinal model, gusts, curves, sensor noise, the
+paper's 1 Hz Butterworth, gate, 10 Hz rows), which never imports the estimator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from canmass.config import EstimatorSettings
+from canmass.core.estimator import MassEstimator
+from canmass.core.types import Status
+from estimator_synth import drive, filtered_noise_std
+
+
+def _est() -> MassEstimator:
+    return MassEstimator(
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        noise_std=filtered_noise_std(),
+        mass_prior_kg=2100.0,
+    )
+
+
+def _run(seed: int, **kw):
+    rows = drive(seed, **kw)
+    est = _est()
+    out = []
+    for i in range(0, len(rows.t), 10):
+        j = min(i + 10, len(rows.t))
+        est.update(rows.t[i:j], rows.A[i:j], rows.B[i:j])
+        out.append((est.estimate(rows.t[j - 1]), float(rows.mass[j - 1]), j))
+    return rows, est, out
+
+
+def _coverage(seeds) -> tuple[float, int, list[float]]:
+    hit = n = 0
+    final_z = []
+    for s in seeds:
+        _, _, out = _run(s, duration_s=600.0)
+        for e, truth, _ in out:
+            if e.status is Status.VALID:
+                n += 1
+                hit += abs(e.mass_kg - truth) <= 2 * e.mass_std_kg
+        e, truth, _ = out[-1]
+        final_z.append((e.mass_kg - truth) / e.mass_std_kg)
+    return hit / max(n, 1), n, final_z
+
+
+def test_reported_std_is_not_overconfident() -> None:
+    """Calibration smoke check on 12 drives of 600 s (the ±2σ goal itself is tested on 100
+    drives in the slow test below): the rms of the final standardized error is below 1.3 and
+    no drive ends more than 4σ off."""
+    _, n, z = _coverage(range(12))
+    z = np.asarray(z)
+    assert n > 1000
+    assert np.sqrt(np.mean(z**2)) < 1.3, z
+    assert np.max(np.abs(z)) < 4.0, z
+
+
+@pytest.mark.slow
+def test_truth_within_two_sigma_for_90_percent_of_valid_reports() -> None:
+    """The goal of issue 2 on 100 synthetic drives (600 s, 2 000 kg, gusts 1.5 m/s, curves
+    1/min, force noise 80 N raw): ≥ 90 % of VALID reports hold the truth within ±2σ."""
+    cov, n, _ = _coverage(range(100))
+    assert n > 20_000
+    assert cov >= 0.90, cov
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_load_step_is_detected_and_tracked(seed: int) -> None:
+    """+300 kg at t = 300 s (2 000 → 2 300 kg; accel std 0.5 m/s², gusts 1 m/s, curves 0.5/min):
+    LOAD_CHANGE is reported, and the estimate is within 1 % of the new mass once 3 000 rows
+    (300 s of 10 Hz rows) have arrived after the step."""
+    rows, est, out = _run(
+        seed,
+        duration_s=800.0,
+        step_at_s=300.0,
+        step_kg=300.0,
+        accel_std=0.5,
+        gust_std_mps=1.0,
+        corner_rate_per_min=0.5,
+    )
+    first_after = int(np.searchsorted(rows.t, 300.0))
+    assert est.counters["load_changes"] >= 1
+    assert any(e.status is Status.LOAD_CHANGE for e, _, j in out if j > first_after)
+    e, truth, _ = next((e, m, j) for e, m, j in out if j >= first_after + 3000)
+    assert truth == 2300.0
+    assert abs(e.mass_kg / 2300.0 - 1) <= 0.01, e
+
+
+def test_no_false_load_change_on_constant_mass() -> None:
+    for seed in range(6):
+        _, est, _ = _run(seed, duration_s=600.0)
+        assert est.counters["load_changes"] == 0, seed
