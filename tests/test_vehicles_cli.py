@@ -45,3 +45,19 @@ def test_replay_of_the_real_minute_prints_the_final_estimate(tmp_path: Path, cap
     assert final["status"] in ("CONVERGING", "VALID")
     # one line per second of data, about 60 of them
     assert 55 <= len(lines) <= 65
+
+
+def test_check_flags_the_accel_x_sign_when_scale_minus_1_is_missing(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    text = RAV4.read_text()
+    assert "signal: ACCEL_X, scale: -1}" in text
+    wrong = text.replace("signal: ACCEL_X, scale: -1}", "signal: ACCEL_X}").replace(
+        "dbc: ../../dbc/", f"dbc: {ROOT / 'dbc'}/"
+    )
+    p = tmp_path / "rav4_wrong_sign.yaml"
+    p.write_text(wrong)
+    assert main(["check", "--config", str(p), str(LOG)]) == 0  # a warning, not an error
+    out = capsys.readouterr()
+    text = out.out + out.err
+    corr = [ln for ln in text.splitlines() if "correlation" in ln]
+    assert corr and "-0." in corr[0], corr
+    assert "wrong sign" in text
