@@ -173,3 +173,16 @@ def test_excitation_test_skips_cruising() -> None:
     assert est.counters["batches_accepted"] == 0
     assert est.counters["batches_no_excitation"] + est.counters["batches_degenerate"] > 0
     assert est.estimate(300).status is Status.NO_DATA
+
+
+@pytest.mark.parametrize("chunks", [1, 3, 10, 37, 500, 100_000])
+def test_result_does_not_depend_on_how_rows_are_split(chunks) -> None:
+    rows = drive(6, duration_s=300)
+    ref = _est()
+    for i in range(len(rows.t)):
+        ref.update(rows.t[i : i + 1], rows.A[i : i + 1], rows.B[i : i + 1])
+    est = _est()
+    for i in range(0, len(rows.t), chunks):
+        est.update(rows.t[i : i + chunks], rows.A[i : i + chunks], rows.B[i : i + chunks])
+    assert est.estimate(300.0) == ref.estimate(300.0)
+    assert est.counters == ref.counters

@@ -406,8 +406,11 @@ class MassEstimator:
             self._try_batch()
 
     def _try_batch(self) -> None:
-        """Outlier treatment + excitation test on the buffer; accept it or buffer more."""
-        a, b, t = self._buf_a, self._buf_b, self._buf_t
+        """Outlier treatment + excitation test on the first ``_need`` buffered rows; accept them
+        or buffer more. Batches are cut by row count only, so the result does not depend on how
+        the rows are split across :meth:`update` calls."""
+        n = self._need
+        a, b, t = self._buf_a[:n], self._buf_b[:n], self._buf_t[:n]
         self.counters["batches_tried"] += 1
         reason = None
         try:
@@ -418,7 +421,7 @@ class MassEstimator:
             reason = "batches_degenerate"
         else:
             kept = int(res.mask.sum())
-            if kept < max(MIN_KEPT_FRACTION * a.shape[0], N_INPUTS + 2):
+            if kept < max(MIN_KEPT_FRACTION * n, N_INPUTS + 2):
                 reason = "batches_outliers"
             else:
                 ac, bc, tc = a[res.mask], b[res.mask], t[res.mask]
@@ -430,26 +433,23 @@ class MassEstimator:
                 if not rel <= self.excitation_max:
                     reason = "batches_no_excitation"
         if reason is None:
-            self.counters["rows_outliers"] += int(a.shape[0] - kept)
-            self._clear_buffer()
+            self.counters["rows_outliers"] += int(n - kept)
+            self._consume(n)
+            self._need = self.batch_rows
             self._accept(ac, bc, tc)
             return
         self.counters[reason] += 1
-        if self._buf_t.size + self.batch_rows <= self.max_rows:
-            self._need = self._buf_t.size + self.batch_rows
-        else:
-            drop = self.batch_rows
-            self.counters["rows_dropped"] += drop
-            self._buf_t = self._buf_t[drop:]
-            self._buf_a = self._buf_a[drop:]
-            self._buf_b = self._buf_b[drop:]
-            self._need = self._buf_t.size + self.batch_rows
+        if n + self.batch_rows <= self.max_rows:
+            self._need = n + self.batch_rows
+        else:  # slide: the oldest batch leaves, the window keeps its size
+            self.counters["rows_dropped"] += self.batch_rows
+            self._consume(self.batch_rows)
+            self._need = n
 
-    def _clear_buffer(self) -> None:
-        self._buf_t = np.zeros(0)
-        self._buf_a = np.zeros((0, N_INPUTS))
-        self._buf_b = np.zeros(0)
-        self._need = self.batch_rows
+    def _consume(self, k: int) -> None:
+        self._buf_t = self._buf_t[k:]
+        self._buf_a = self._buf_a[k:]
+        self._buf_b = self._buf_b[k:]
 
     def _feed(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
         self.solver.update(a, b)
