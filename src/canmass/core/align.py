@@ -43,7 +43,7 @@ class AlignState:
         if self.groups is None:
             self.groups = [[j] for j in range(n)]
         self.groups = [list(g) for g in self.groups]
-        self._cols = [np.array(g, dtype=np.int64) for g in self.groups]
+        self._cols = [_index(g) for g in self.groups]
         self.last_value = np.full(n, np.nan)
         self.last_ts = np.full(n, -np.inf)
         self.pend_ts = [[] for _ in self.groups]
@@ -66,6 +66,14 @@ class AlignState:
                 if len(a):
                     out[self._cols[g]] = np.maximum(out[self._cols[g]], float(a.max()))
         return out
+
+
+def _index(cols: Sequence[int]) -> slice | np.ndarray:
+    """A slice for contiguous columns (cheap numpy views), else an index array."""
+    c = list(cols)
+    if c and c == list(range(c[0], c[0] + len(c))):
+        return slice(c[0], c[0] + len(c))
+    return np.array(c, dtype=np.int64)
 
 
 def add_group_samples(state: AlignState, group: int, ts: np.ndarray, values: np.ndarray) -> None:
@@ -102,41 +110,52 @@ def align(state: AlignState, k0: int, k1: int) -> AlignedBlock:
     t_last = t[-1] if n else state.t_done
     floor = np.nextafter(state.t_done, np.inf) if np.isfinite(state.t_done) else -np.inf
     for g, cols in enumerate(state._cols):
-        if not state.pend_ts[g]:
+        pend = state.pend_ts[g]
+        if not pend:
             if n:
                 values[:, cols] = state.last_value[cols]
                 ages[:, cols] = t[:, None] - state.last_ts[cols]
             continue
-        ts = np.concatenate(state.pend_ts[g])
-        val = np.concatenate(state.pend_val[g])
-        eff = np.maximum.accumulate(np.maximum(ts, floor))
-        state.late += int(np.count_nonzero(eff != ts))
-        m = len(eff)
+        if len(pend) == 1:
+            ts, val = pend[0], state.pend_val[g][0]
+        else:
+            ts = np.concatenate(pend)
+            val = np.concatenate(state.pend_val[g])
+        m = len(ts)
+        if ts[0] >= floor and (m == 1 or bool((ts[1:] >= ts[:-1]).all())):
+            eff = ts
+        else:
+            eff = np.maximum.accumulate(np.maximum(ts, floor))
+            state.late += int(np.count_nonzero(eff != ts))
         # per column: the index of the newest usable sample at or before each sample
-        valid = ~np.isnan(val)
-        if valid.all():
+        nan = np.isnan(val)
+        if not nan.any():
             src_i = None
         else:
-            pos = np.where(valid, np.arange(m)[:, None], -1)
+            pos = np.where(nan, -1, np.arange(m)[:, None])
             src_i = np.maximum.accumulate(pos, axis=0)
         used = int(np.searchsorted(eff, t_last, side="right"))
         if n:
             idx = np.searchsorted(eff, t, side="right") - 1
-            have = idx >= 0
-            ic = np.maximum(idx, 0)
             if src_i is None:
-                v = val[ic]
-                lts = np.broadcast_to(eff[ic][:, None], v.shape)
-                v = np.where(have[:, None], v, state.last_value[cols])
-                lts = np.where(have[:, None], lts, state.last_ts[cols])
+                if idx[0] >= 0:  # idx ascends: every tick has a sample of this batch
+                    values[:, cols] = val[idx]
+                    ages[:, cols] = (t - eff[idx])[:, None]
+                else:
+                    have = (idx >= 0)[:, None]
+                    ic = np.maximum(idx, 0)
+                    values[:, cols] = np.where(have, val[ic], state.last_value[cols])
+                    ages[:, cols] = t[:, None] - np.where(
+                        have, eff[ic][:, None], state.last_ts[cols]
+                    )
             else:
+                ic = np.maximum(idx, 0)
                 si = src_i[ic]  # (n, k): sample index per column, -1 = none in this batch
-                ok = have[:, None] & (si >= 0)
+                ok = (idx >= 0)[:, None] & (si >= 0)
                 sic = np.maximum(si, 0)
                 v = np.where(ok, np.take_along_axis(val, sic, axis=0), state.last_value[cols])
-                lts = np.where(ok, eff[sic], state.last_ts[cols])
-            values[:, cols] = v
-            ages[:, cols] = t[:, None] - lts
+                values[:, cols] = v
+                ages[:, cols] = t[:, None] - np.where(ok, eff[sic], state.last_ts[cols])
         if used:
             last = used - 1
             if src_i is None:
@@ -145,16 +164,17 @@ def align(state: AlignState, k0: int, k1: int) -> AlignedBlock:
             else:
                 si = src_i[last]
                 okc = si >= 0
-                state.last_value[cols[okc]] = val[si[okc], np.flatnonzero(okc)]
-                state.last_ts[cols[okc]] = eff[si[okc]]
+                ci = np.arange(w)[cols][okc]
+                state.last_value[ci] = val[si[okc], np.flatnonzero(okc)]
+                state.last_ts[ci] = eff[si[okc]]
         if used < m:
             # keep the unaligned rest; store the clamped times so ordering stays monotone
-            state.pend_ts[g] = [eff[used:].copy()]
-            state.pend_val[g] = [val[used:].copy()]
+            state.pend_ts[g] = [eff[used:]]
+            state.pend_val[g] = [val[used:]]
         else:
             state.pend_ts[g] = []
             state.pend_val[g] = []
-    fresh = ages <= state.timeouts_s[None, :] + 1e-9
+    fresh = ages <= state.timeouts_s + 1e-9
     if n:
         state.t_done = float(t_last)
     return AlignedBlock(k, t, values, fresh)

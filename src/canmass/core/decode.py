@@ -279,9 +279,9 @@ class DecodedBlock:
     failed: int = 0
 
 
-def _words(datas: list, n: int, lens: np.ndarray) -> np.ndarray:
+def _words(datas: list, n: int, lens: np.ndarray | None) -> np.ndarray:
     """The first 8 bytes of each frame (zero padded) as little-endian uint64."""
-    if bool((lens == 8).all()):
+    if lens is None or bool((lens == 8).all()):
         buf = b"".join(datas)
     else:
         buf = b"".join(bytes(d[:8]).ljust(8, b"\0") for d in datas)
@@ -308,31 +308,70 @@ def _extract(codec: SignalCodec, le: np.ndarray, be: np.ndarray | None) -> np.nd
     return raw.astype(np.float64)
 
 
+@dataclass(frozen=True)
+class _Consts:
+    """Per-message arrays of the codecs, prepared once (``decode_block`` is called per block)."""
+
+    gains: np.ndarray
+    biases: np.ndarray
+    dscale: np.ndarray
+    doff: np.ndarray
+    lo: np.ndarray  #: with a relative tolerance
+    hi: np.ndarray
+    ranged: bool  #: any finite DBC range to check
+    floats: bool  #: any IEEE float signal (may be NaN/inf)
+    big: bool  #: any Motorola signal
+
+
+def _consts(mp: MessagePlan) -> _Consts:
+    c = mp.__dict__.get("_consts")
+    if c is None or len(c.gains) != len(mp.codecs):
+        lo = np.array([x.lo for x in mp.codecs])
+        hi = np.array([x.hi for x in mp.codecs])
+        c = _Consts(
+            np.array([x.gain for x in mp.codecs]),
+            np.array([x.bias for x in mp.codecs]),
+            np.array([x.dbc_scale for x in mp.codecs]),
+            np.array([x.dbc_offset for x in mp.codecs]),
+            lo - 1e-9 * np.abs(lo),
+            hi + 1e-9 * np.abs(hi),
+            bool(np.isfinite(lo).any() or np.isfinite(hi).any()),
+            any(x.is_float for x in mp.codecs),
+            any(x.big_endian for x in mp.codecs),
+        )
+        mp.__dict__["_consts"] = c
+    return c
+
+
 def decode_block(mp: MessagePlan, ts: list[float], datas: list) -> DecodedBlock:
     """Decode a block of frames of one message (vectorised where possible)."""
     n = len(datas)
     k = len(mp.codecs)
-    tsa = np.asarray(ts, dtype=np.float64)
-    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-    keep = lens >= mp.min_len
-    short = int(n - np.count_nonzero(keep))
-    if short:
-        tsa = tsa[keep]
-        datas = [d for d, kk in zip(datas, keep, strict=True) if kk]
-        lens = lens[keep]
-        n = len(datas)
+    cs = _consts(mp)
+    tsa = np.array(ts, dtype=np.float64)
+    short = 0
+    if n and min(map(len, datas)) == max(map(len, datas)) == 8 and mp.min_len <= 8:
+        lens = None  # the common case: classic frames of 8 bytes
+    else:
+        lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        keep = lens >= mp.min_len
+        short = int(n - np.count_nonzero(keep))
+        if short:
+            tsa = tsa[keep]
+            datas = [d for d, kk in zip(datas, keep, strict=True) if kk]
+            lens = lens[keep]
+            n = len(datas)
     if n == 0:
         return DecodedBlock(tsa, np.zeros((0, k)), np.zeros((0, k), bool), short)
+    failed = 0
     if mp.fast:
         le = _words(datas, n, lens)
-        be = le.byteswap() if any(c.big_endian for c in mp.codecs) else None
+        be = le.byteswap() if cs.big else None
         phys = np.empty((n, k))
         for j, c in enumerate(mp.codecs):
             phys[:, j] = _extract(c, le, be)
-        failed = 0
     else:
         phys = np.full((n, k), np.nan)
-        failed = 0
         names = [c.signal for c in mp.codecs]
         for i, d in enumerate(datas):
             try:
@@ -346,16 +385,15 @@ def decode_block(mp: MessagePlan, ts: list[float], datas: list) -> DecodedBlock:
                 val = dec.get(nm)
                 if isinstance(val, int | float):
                     phys[i, j] = float(val)
-    gains = np.array([c.gain for c in mp.codecs])
-    biases = np.array([c.bias for c in mp.codecs])
-    dscale = np.array([c.dbc_scale for c in mp.codecs])
-    doff = np.array([c.dbc_offset for c in mp.codecs])
-    lo = np.array([c.lo for c in mp.codecs])
-    hi = np.array([c.hi for c in mp.codecs])
-    dbc_phys = phys * dscale + doff
+    values = phys * cs.gains + cs.biases
+    if not cs.ranged and mp.fast and not cs.floats:
+        return DecodedBlock(tsa, values, np.ones((n, k), bool), short, 0, failed)
     finite = np.isfinite(phys)
-    in_range = (dbc_phys >= lo - 1e-9 * np.abs(lo)) & (dbc_phys <= hi + 1e-9 * np.abs(hi))
-    ok = finite & in_range
-    oor = int(np.count_nonzero(finite & ~in_range))
-    values = phys * gains + biases
+    if cs.ranged:
+        dbc_phys = phys * cs.dscale + cs.doff
+        in_range = (dbc_phys >= cs.lo) & (dbc_phys <= cs.hi)
+        ok = finite & in_range
+        oor = int(np.count_nonzero(finite & ~in_range))
+    else:
+        ok, oor = finite, 0
     return DecodedBlock(tsa, values, ok, short, oor, failed)

@@ -88,13 +88,13 @@ class Gate:
         s = self.s
         ev = ev.astype(np.uint16)
         v = f[:, CH["v"]]
-        ev |= np.where(np.abs(v) <= s.v_min_mps, EV_SPEED, 0).astype(np.uint16)
+        ev |= (np.abs(v) <= s.v_min_mps) * np.uint16(EV_SPEED)
         if self.wheels:
             fl, fr, rl, rr = (f[:, CH[w]] for w in ("fl", "fr", "rl", "rr"))
             driven = {"front": (fl, fr), "rear": (rl, rr), "all": (fl, fr, rl, rr)}[self.axle]
             vref = np.maximum(np.abs(v), max(s.v_min_mps, 0.1))
             slip = np.max(np.abs(np.column_stack(driven) - v[:, None]), axis=1) / vref
-            ev |= np.where(slip > s.slip_max, EV_SLIP, 0).astype(np.uint16)
+            ev |= (slip > s.slip_max) * np.uint16(EV_SLIP)
             # the free-rolling axle sees the yaw rate best; all-wheel drive: both axles
             if self.axle == "front":
                 left, right = rl, rr
@@ -103,7 +103,7 @@ class Gate:
             else:
                 left, right = (fl + rl) / 2, (fr + rr) / 2
             lat = v * (right - left) / self.track
-            ev |= np.where(np.abs(lat) > s.lat_accel_max_mps2, EV_CORNER, 0).astype(np.uint16)
+            ev |= (np.abs(lat) > s.lat_accel_max_mps2) * np.uint16(EV_CORNER)
         return ev
 
     def run(
@@ -114,16 +114,22 @@ class Gate:
             return np.empty(0), np.empty((0, 3)), np.empty(0)
         ev = self.events(f, ev)
         shift = (ev & EV_SHIFT) != 0
-        horizon = np.where(ev != 0, k + self.dilate, -(2**62))
-        horizon = np.where(shift, k + self.shift + self.dilate, horizon)
-        running = np.maximum.accumulate(np.concatenate(([state.until], horizon)))[1:]
-        excluded = running >= k
-        state.until = int(running[-1])
+        any_shift = bool(shift.any())
         rows = downsample.row_mask(k, self.every)
-        for bit, name in REASONS.items():
-            hit = int(np.count_nonzero(rows & ((ev & bit) != 0)))
-            if hit:
-                state.excluded_by[name] = state.excluded_by.get(name, 0) + hit
+        if ev.any():
+            horizon = np.where(ev != 0, k + self.dilate, -(2**62))
+            if any_shift:
+                horizon = np.where(shift, k + self.shift + self.dilate, horizon)
+            running = np.maximum.accumulate(np.concatenate(([state.until], horizon)))[1:]
+            state.until = int(running[-1])
+            evr = ev[rows]
+            for bit, name in REASONS.items():
+                hit = int(np.count_nonzero(evr & bit))
+                if hit:
+                    state.excluded_by[name] = state.excluded_by.get(name, 0) + hit
+        else:  # nothing new: the horizon of earlier events still holds
+            running = np.full(len(k), state.until, dtype=np.int64)
+        excluded = running >= k
         A, B = finish_rows(f[rows])
         ok = ~excluded[rows] & (np.abs(f[rows, CH["acc"]]) > self.s.a_min_mps2)
         pk = np.concatenate((state.pend_k, k[rows]))
@@ -131,7 +137,7 @@ class Gate:
         pA = np.concatenate((state.pend_A, A))
         pB = np.concatenate((state.pend_B, B))
         pok = np.concatenate((state.pend_ok, ok))
-        if self.shift and shift.any():
+        if self.shift and any_shift:
             ks = k[shift]
             nxt = np.searchsorted(ks, pk, side="right")
             has = nxt < len(ks)

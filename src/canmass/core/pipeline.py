@@ -49,6 +49,7 @@ class _Slot:
     plan: MessagePlan
     cols: tuple[int, ...]  #: aligner column of each codec (-1: not used)
     group: int = 0  #: the aligner group of this message
+    use: list[int] | None = None  #: codecs in use (None: all)
     ts: list[float] = field(default_factory=list)
     data: list[Any] = field(default_factory=list)
     frames: int = 0
@@ -139,7 +140,8 @@ class Pipeline:
 
         roles = used_roles(cfg)
         self.roles = roles
-        keys = [k for k in sorted(plan.sources) if k[0] in roles]
+        # columns grouped by message (contiguous), in codec order
+        keys = [c.key for mp in plan.messages.values() for c in mp.codecs if c.key[0] in roles]
         self._col = {key: j for j, key in enumerate(keys)}
         self._keys = keys
         timeouts = np.array([cfg.timeout_s(r) for r, _ in keys])
@@ -149,7 +151,10 @@ class Pipeline:
         for fid, mp in plan.messages.items():
             cols = tuple(self._col.get(c.key, -1) for c in mp.codecs)
             if any(c >= 0 for c in cols):
-                self._slots[fid] = _Slot(mp, cols, group=len(groups))
+                use = [j for j, col in enumerate(cols) if col >= 0]
+                self._slots[fid] = _Slot(
+                    mp, cols, group=len(groups), use=None if len(use) == len(cols) else use
+                )
                 groups.append([c for c in cols if c >= 0])
         self._align = AlignState(self.rate, timeouts, groups)
         self.ids = frozenset(self._slots)
@@ -443,9 +448,9 @@ class Pipeline:
             c["out_of_range"] += blk.out_of_range
             c["decode_failed"] += blk.failed
             c["decoded"] += n - blk.short
-            use = [j for j, col in enumerate(slot.cols) if col >= 0]
-            vals = blk.values[:, use]
-            ok = blk.ok[:, use]
+            use = slot.use
+            vals = blk.values if use is None else blk.values[:, use]
+            ok = blk.ok if use is None else blk.ok[:, use]
             if not ok.all():
                 vals = np.where(ok, vals, np.nan)
             add_group_samples(self._align, slot.group, blk.ts, vals)

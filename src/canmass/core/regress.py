@@ -136,7 +136,7 @@ class Regressor:
         v = roles["vehicle_speed"]
         n = len(v)
         out = np.zeros((n, len(CHANNELS)))
-        ev = np.where(stale, EV_STALE, 0).astype(np.uint8)
+        ev = stale.astype(np.uint8) * np.uint8(EV_STALE)
         acc = roles["acceleration"]
         v_prev = np.concatenate(([state.v_prev], v[:-1])) if n else v
         dvdt = (v - v_prev) * self.rate_hz
@@ -150,10 +150,10 @@ class Regressor:
             valid_gear = np.isfinite(gear) & (gear >= 0)
             if self.model == "clutch_torque":  # the force needs the gear's ratio
                 valid_gear &= gear < len(self.ratios)
-            ev |= np.where(~valid_gear, EV_GEAR_INVALID, 0).astype(np.uint8)
-            ev |= np.where(valid_gear & (gear == 0), EV_OPEN_CLUTCH, 0).astype(np.uint8)
+            ev |= (~valid_gear) * np.uint8(EV_GEAR_INVALID)
+            ev |= (valid_gear & (gear == 0)) * np.uint8(EV_OPEN_CLUTCH)
             changed = np.isfinite(gear_prev) & np.isfinite(gear) & (gear != gear_prev)
-            ev |= np.where(changed, EV_SHIFT, 0).astype(np.uint8)
+            ev |= (changed) * np.uint8(EV_SHIFT)
             if n:
                 state.gear_prev = float(gear[-1])
             gear_idx = np.where(valid_gear, gear, 0).astype(np.int64)
@@ -174,13 +174,13 @@ class Regressor:
             force = tractive_force_engine_power(
                 roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor
             )
-            ev |= np.where(np.abs(v) < self.v_floor, EV_LOW_SPEED, 0).astype(np.uint8)
+            ev |= (np.abs(v) < self.v_floor) * np.uint8(EV_LOW_SPEED)
         else:
             force = tractive_force_motor(
                 roles["motor_torque"], self.motor_ratio, self.eta, self.radius
             )
         if "brake" in roles:
-            ev |= np.where(roles["brake"] != 0, EV_BRAKE, 0).astype(np.uint8)
+            ev |= (roles["brake"] != 0) * np.uint8(EV_BRAKE)
         rho = self.density(roles, n)
         out[:, CH["acc"]] = acc
         out[:, CH["dvdt"]] = dvdt
@@ -196,7 +196,7 @@ class Regressor:
                 out[:, CH[name]] = roles[role]
         bad = ~np.isfinite(out)
         if bad.any():
-            ev |= np.where(bad.any(axis=1), EV_STALE, 0).astype(np.uint8)
+            ev |= (bad.any(axis=1)) * np.uint8(EV_STALE)
             out[bad] = 0.0
         return out, ev
 
