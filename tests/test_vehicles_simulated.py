@@ -41,7 +41,13 @@ def replayed(request):  # type: ignore[no-untyped-def]
     cfg = load_config(path)
     db = load_dbc(cfg.dbc).db
     res = simulate(
-        cfg, mass_kg=CASES[name], profile="high", duration_s=DURATION_S, seed=SEED, db=db
+        cfg,
+        mass_kg=CASES[name],
+        profile="high",
+        duration_s=DURATION_S,
+        seed=SEED,
+        db=db,
+        disturbances=False,
     )
     pipe = Pipeline(cfg, db)
     out = pipe.feed(iter(res.frames))
