@@ -131,3 +131,18 @@ def test_console_script_has_no_traceback_on_a_binary_garbage_log(tmp_path) -> No
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert "none of the 0 frames" in r.stderr
+
+
+def test_progress_bar_only_on_a_terminal(synth_log, tmp_path, monkeypatch, capsys) -> None:
+    import canmass.cli.replay as replay
+
+    monkeypatch.setattr(replay, "BATCH", 2000)
+    monkeypatch.setattr(replay._Progress, "min_interval_s", 0.0)
+    path, _ = synth_log
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    assert main(["replay", str(path), "--jsonl", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "\r[" in err and "%" in err
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    assert main(["replay", str(path), "--jsonl", str(tmp_path / "o")]) == 0
+    assert "\r[" not in capsys.readouterr().err

@@ -48,6 +48,8 @@ def _fail(msg: str) -> int:
 class _Progress:
     """A minimal progress bar on stderr (only when it is a terminal)."""
 
+    min_interval_s = 0.2
+
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
         self.last = 0.0
@@ -57,7 +59,7 @@ class _Progress:
         if not self.enabled:
             return
         now = time.monotonic()
-        if now - self.last < 0.2:
+        if now - self.last < self.min_interval_s:
             return
         self.last = now
         width = 30
