@@ -50,6 +50,7 @@ class Task:
     methods: tuple[str, ...]
     load_change: tuple[float, float] | None = None  #: (t, delta kg)
     variant: str = "physics"
+    disturbances: tuple[str, ...] | None = None  #: overrides the variant's disturbances
 
 
 @dataclass
@@ -91,7 +92,10 @@ def _run(task: Task) -> list[RunResult]:
         noise_scale=task.noise,
         load_changes=lc,
         db=db,
-        **VARIANTS[task.variant],
+        **{
+            **VARIANTS[task.variant],
+            **({"disturbances": task.disturbances} if task.disturbances is not None else {}),
+        },
     )
     sim_s = time.perf_counter() - t0
     frames = list(sim.frames)
@@ -289,12 +293,20 @@ def main(argv: list[str] | None = None) -> int:
         default="physics",
         help="simulator variant, to diagnose a missed goal (default: physics)",
     )
+    ap.add_argument(
+        "--disturbances",
+        metavar="LIST",
+        help="comma-separated subset of wind,gusts,bends,cornering,spin,bias ('none': none)",
+    )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
     ap.add_argument("--profile", action="append", choices=PROFILES, help="profiles (both)")
     args = ap.parse_args(argv)
 
+    dist = None
+    if args.disturbances is not None:
+        dist = tuple(x for x in args.disturbances.split(",") if x and x != "none")
     tasks = [
-        Task(m, p, nz, s, args.duration, ("tls", "rls"), variant=args.variant)
+        Task(m, p, nz, s, args.duration, ("tls", "rls"), variant=args.variant, disturbances=dist)
         for p in (args.profile or PROFILES)
         for nz in (args.noise or NOISES)
         for m in MASSES
@@ -304,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         []
         if args.no_load_change
         else [
-            Task(m, p, 1.0, 101, max(args.duration, 600.0), ("tls",), (300.0, 300.0), args.variant)
+            Task(m, p, 1.0, 101, max(args.duration, 600), ("tls",), (300, 300), args.variant, dist)
             for p in (args.profile or PROFILES)
             for m in MASSES
         ]
@@ -332,7 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"bench_accuracy: {len(tasks)} drives × {len(tasks[0].methods) if tasks else 0} "
         f"estimators + {len(lc_tasks)} load-change drives, {args.duration:g} s each, "
-        f"simulator variant {args.variant}, wall {wall:.0f} s"
+        f"simulator variant {args.variant}"
+        + (f" disturbances {','.join(dist) or 'none'}" if dist is not None else "")
+        + f", wall {wall:.0f} s"
     )
     sim_s = sum(r.sim_s for r in results if r.method in ("tls",)) / max(1, len(tasks) + len(lc))
     rep_s = statistics.fmean([r.replay_s for r in results]) if results else math.nan

@@ -224,3 +224,23 @@ def test_engine_power_model_on_a_real_dbc() -> None:
     assert math.isclose(res.truth["mass_kg"], 1800)
     ids = {m.frame_id for m in load_dbc(cfg.dbc).db.messages if m.name == "KINEMATICS"}
     assert ids <= set(res.frames.arbitration_id.tolist())
+
+
+def test_disturbances_switch_one_by_one(cfg) -> None:
+    from canmass.sim.physics import DISTURBANCES, disturbance_set
+
+    assert disturbance_set(True) == frozenset(DISTURBANCES)
+    assert disturbance_set(False) == frozenset()
+    assert disturbance_set(("cornering",)) == frozenset()  # no bends, no cornering force
+    with pytest.raises(ValueError):
+        disturbance_set(("rain",))
+    kw = {"mass_kg": 2038, "profile": "high", "duration_s": 60, "seed": 5}
+    wind = simulate(cfg, disturbances=("wind",), **kw).drive
+    bends = simulate(cfg, disturbances=("bends",), **kw).drive
+    corner = simulate(cfg, disturbances=("bends", "cornering"), **kw).drive
+    assert np.any(wind.wind != 0) and np.all(wind.a_y == 0) and wind.accel_bias == 0
+    assert np.all(bends.wind == 0) and np.any(bends.a_y != 0) and np.all(bends.f_corner == 0)
+    assert np.any(corner.f_corner > 0)
+    # the model residual is exactly the disturbance that is switched on
+    assert np.max(np.abs(bends.model_residual(cfg)[bends.v > 0])) < 1e-6 * np.max(bends.f_drive)
+    assert np.allclose(corner.model_residual(cfg), corner.f_corner, atol=1e-6)

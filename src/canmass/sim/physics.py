@@ -128,7 +128,8 @@ class DriveSpec:
     load_changes: tuple[tuple[float, float], ...] = ()
     f_r: float | None = None  #: rolling resistance coefficient (None: drawn from 0.010–0.013)
     c_x: float | None = None  #: drag coefficient (None: drawn from 0.29–0.35)
-    disturbances: bool = True  #: wind, gusts, cornering resistance, wheel spin
+    #: True (all), False (none) or a collection of DISTURBANCES names
+    disturbances: bool | frozenset[str] | tuple[str, ...] = True
     grade_max: float = 0.06
     #: True: drivetrain losses follow the power flow (in overrun the clutch gets η of the wheel
     #: power). False: F = T·i·η/r in both directions (what a constant-η model assumes).
@@ -186,6 +187,27 @@ class Drive:
         return (self.f_road - self.f_brake) - driving_resistance(
             self.mass, self.grade, self.f_r, self.m_rot, self.a, self.c_x, self.rho, area, self.v
         )
+
+
+#: The disturbances the estimator's model lacks, each switchable for diagnosis.
+DISTURBANCES = ("wind", "gusts", "bends", "cornering", "spin", "bias")
+
+
+def disturbance_set(spec: bool | frozenset[str] | tuple[str, ...] | list[str]) -> frozenset[str]:
+    """True → all of DISTURBANCES, False → none, else the named ones (``ValueError`` if unknown).
+
+    ``bends`` is the road geometry (lateral acceleration, wheel speed difference, slower driving),
+    ``cornering`` the resistance force it causes (only with bends).
+    """
+    if spec is True:
+        return frozenset(DISTURBANCES)
+    if spec is False:
+        return frozenset()
+    names = frozenset(spec)
+    unknown = names - set(DISTURBANCES)
+    if unknown:
+        raise ValueError(f"unknown disturbances {sorted(unknown)}; known: {DISTURBANCES}")
+    return names if "bends" in names else names - {"cornering"}
 
 
 def driving_resistance(
@@ -246,14 +268,15 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     r = veh.wheel_radius_m
     eta = veh.drivetrain_efficiency
     area = veh.frontal_area_m2
-    dist = spec.disturbances
+    on = disturbance_set(spec.disturbances)
+    spin_on = "spin" in on
 
     f_r = float(rng_par.uniform(0.010, 0.013))
     c_x = float(rng_par.uniform(0.29, 0.35))
     f_r = spec.f_r if spec.f_r is not None else f_r
     c_x = spec.c_x if spec.c_x is not None else c_x
     accel_bias = float(rng_par.normal(0.0, 0.02))
-    accel_bias = accel_bias if dist else 0.0
+    accel_bias = accel_bias if "bias" in on else 0.0
     temp_k = float(rng_par.uniform(275.0, 305.0))
     p0 = float(rng_par.uniform(95_000.0, 102_500.0))
 
@@ -273,11 +296,9 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     k_ahead = curvature_ahead(road, lookahead_m=min(lookahead, 600.0))
     gust, w_steady, w_dir = make_wind(rng_wind, max(n, round(horizon / DT)) + 1, DT)
     heading = np.cumsum(road.curvature) * DS_M
-    if dist:
-        w_road = w_steady * np.cos(heading - w_dir)
-    else:
+    w_road = w_steady * np.cos(heading - w_dir) if "wind" in on else np.zeros_like(heading)
+    if "gusts" not in on:
         gust[:] = 0.0
-        w_road = np.zeros_like(heading)
     ambient = cfg.has("ambient_temperature") or cfg.has("ambient_pressure")
     if ambient:
         pressure_s = p0 * np.exp(-road.elevation_m / 8434.0)
@@ -288,8 +309,10 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     kaero_s = c_x * rho_s / 2.0 * area
     sin_s = np.sin(road.grade)
     cos_s = np.cos(road.grade)
-    kappa_s = road.curvature if dist else np.zeros_like(road.curvature)
-    c_corner = 1.0 / (pt.cornering_stiffness * G) if dist else 0.0
+    kappa_s = road.curvature if "bends" in on else np.zeros_like(road.curvature)
+    if "bends" not in on:
+        k_ahead = np.zeros_like(k_ahead)
+    c_corner = 1.0 / (pt.cornering_stiffness * G) if "cornering" in on else 0.0
 
     # python lists for the hot loop (numpy scalar indexing is slow)
     sin_l, cos_l, kap_l = sin_s.tolist(), cos_s.tolist(), kappa_s.tolist()
@@ -552,7 +575,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
                         shift_t, shift_from, shift_to, shift_f0 = 0.0, gear, new, fd
                 # wheel spin on a hard launch / kick-down
                 if (
-                    dist
+                    spin_on
                     and spin_armed
                     and fd > 0.32 * m * G
                     and prof.spin_prob > 0
@@ -765,7 +788,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         f_r=f_r,
         c_x=c_x,
         accel_bias=accel_bias,
-        wind_steady_mps=w_steady if dist else 0.0,
+        wind_steady_mps=w_steady if "wind" in on else 0.0,
         road=road,
         info=info,
     )

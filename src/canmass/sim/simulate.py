@@ -13,7 +13,7 @@ import cantools.database
 from canmass.config import Config, load_config
 from canmass.dbc import load_dbc
 from canmass.sim.canlog import T0, Frames, encode_drive, write_frames
-from canmass.sim.physics import Drive, DriveSpec, simulate_drive
+from canmass.sim.physics import Drive, DriveSpec, disturbance_set, simulate_drive
 from canmass.sim.profiles import get_profile
 
 TRUTH_VERSION = 1
@@ -84,7 +84,7 @@ def simulate(
     noise_scale: float = 1.0,
     load_changes: list[tuple[float, float]] | tuple = (),
     db: cantools.database.Database | None = None,
-    disturbances: bool = True,
+    disturbances: bool | frozenset[str] | tuple[str, ...] = True,
     f_r: float | None = None,
     c_x: float | None = None,
     t0: float = T0,
@@ -92,7 +92,8 @@ def simulate(
 ) -> SimResult:
     """Simulate a drive of the config's vehicle and encode it with the config's DBC.
 
-    ``load_changes`` are (time s, new total mass kg). Deterministic for the same arguments.
+    ``load_changes`` are (time s, new total mass kg); ``disturbances`` True (all), False (none)
+    or names from ``canmass.sim.physics.DISTURBANCES``. Deterministic for the same arguments.
     """
     cfg = cfg if cfg is not None else load_config()
     if db is None:
@@ -130,7 +131,7 @@ def simulate(
         "noise_scale": float(noise_scale),
         "duration_s": float(duration_s),
         "t0": t0,
-        "disturbances": disturbances,
+        "disturbances": sorted(disturbance_set(disturbances)),
         "efficiency_by_power_flow": efficiency_by_power_flow,
         "config": str(cfg.path),
         "dbc": cfg.dbc,
