@@ -365,3 +365,40 @@ def test_can_filters_cover_exactly_the_used_inputs(default) -> None:
     ids = sorted(f["can_id"] for f in p.can_filters())
     assert ids == sorted(p.ids) == [0xC0, 0xD0, 0x130, 0x1A0, 0x1B0, 0x3A0]
     assert all(f["can_mask"] == 0x7FF and not f["extended"] for f in p.can_filters())
+
+
+def test_multiplexed_message_falls_back_to_cantools(tmp_path) -> None:
+    """Only frames carrying the configured signal's multiplexer value update the role."""
+    dbc = (ROOT / "dbc" / "canmass.dbc").read_text()
+    dbc = dbc.replace(
+        "BO_ 928 Ambient: 8 ECU_BODY\n"
+        ' SG_ AmbientTemperature : 0|8@1+ (0.5,-40) [-40|87.5] "degC" CANMASS\n'
+        ' SG_ AmbientPressure : 8|16@1+ (0.1,0) [500|1200] "hPa" CANMASS\n',
+        "BO_ 928 Ambient: 8 ECU_BODY\n"
+        ' SG_ Page M : 56|8@1+ (1,0) [0|255] "" CANMASS\n'
+        ' SG_ AmbientTemperature m1 : 0|8@1+ (0.5,-40) [-40|87.5] "degC" CANMASS\n'
+        ' SG_ AmbientPressure m2 : 8|16@1+ (0.1,0) [500|1200] "hPa" CANMASS\n',
+    )
+    (tmp_path / "mux.dbc").write_text(dbc)
+    doc = default_doc()
+    doc["dbc"] = "mux.dbc"
+    cfg = load_config(write_config(tmp_path, doc))
+    db = load_dbc(cfg.dbc).db
+    plan, problems = bind(cfg, db)
+    assert not [p for p in problems if p.severity == "error"]
+    mp = plan.messages[0x3A0]
+    assert not mp.fast
+    msg = db.get_message_by_name("Ambient")
+    frames = [
+        msg.encode({"Page": 1, "AmbientTemperature": 20.0}),
+        msg.encode({"Page": 2, "AmbientPressure": 1000.0}),
+        msg.encode({"Page": 1, "AmbientTemperature": 25.0}),
+    ]
+    blk = decode_block(mp, [0.0, 1.0, 2.0], [bytearray(f) for f in frames])
+    j_t = [c.role for c in mp.codecs].index("ambient_temperature")
+    j_p = [c.role for c in mp.codecs].index("ambient_pressure")
+    np.testing.assert_array_equal(blk.ok[:, j_t], [True, False, True])
+    np.testing.assert_array_equal(blk.ok[:, j_p], [False, True, False])
+    assert blk.values[0, j_t] == pytest.approx(293.15)
+    assert blk.values[1, j_p] == pytest.approx(100_000.0)
+    assert blk.out_of_range == 0 and blk.failed == 0
