@@ -36,6 +36,8 @@ from canmass.core.types import Estimate, FrameLike, Status
 #: Roles that never invalidate a tick (a stale one falls back to the config's environment).
 OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure"})
 STATE_VERSION = 1
+#: Frames stamped beyond this (s, absolute) are dropped as ``bad_timestamp`` (ticks are int64).
+MAX_TIMESTAMP_S = 1e12
 #: Operating point at which the raw noise stds are propagated to the columns.
 V_NOMINAL_MPS = 20.0
 OMEGA_NOMINAL_RAD_S = 2500 * 2 * math.pi / 60
@@ -197,6 +199,7 @@ class Pipeline:
             "out_of_range": 0,
             "decode_failed": 0,
             "late": 0,
+            "bad_timestamp": 0,
             "gaps": 0,
             "rewinds": 0,
             "ticks": 0,
@@ -249,13 +252,16 @@ class Pipeline:
                 pend = self._pending
                 continue
             ts = m.timestamp
-            if ts >= nb or ts - last > gap or last - ts > gap:
+            # written so that a NaN timestamp also takes the rare path
+            if not (ts < nb and ts - last <= gap and last - ts <= gap):
                 self._last_ts = last
                 self._pending = pend
-                self._time_event(ts, out)
+                keep = self._time_event(ts, out)
                 nb = self._next_boundary
                 last = self._last_ts
                 pend = self._pending
+                if not keep:
+                    continue
             if ts > last:
                 last = ts
             h[0].append(ts)
@@ -290,6 +296,8 @@ class Pipeline:
 
     def poll(self, now: float) -> Estimate:
         """The estimate at ``now`` (frames' time base); ``STALE`` when inputs timed out."""
+        if not abs(now) < MAX_TIMESTAMP_S:
+            now = self.last_data_ts if self.last_data_ts is not None else 0.0
         if self._k_next is not None and self._last_ts > -math.inf:
             self._advance(self._tick_ceil(min(now, self._last_ts)))
         est = self.estimator.estimate(now)
@@ -361,12 +369,18 @@ class Pipeline:
     def _boundary_after(self, ts: float) -> float:
         return (math.floor(ts / self.period + 1e-9) + 1) * self.period
 
-    def _time_event(self, ts: float, out: list[Estimate]) -> None:
-        """Rare path of ``feed``: first frame, a boundary crossed, a gap or a rewind."""
+    def _time_event(self, ts: float, out: list[Estimate]) -> bool:
+        """Rare path of ``feed``: first frame, a boundary crossed, a gap or a rewind.
+
+        Returns False when the frame must be dropped (a timestamp that is not a finite number).
+        """
+        if not abs(ts) < MAX_TIMESTAMP_S:  # NaN, inf, or beyond any clock
+            self.counters["bad_timestamp"] += 1
+            return False
         last = self._last_ts
         if self._k_next is None:
             self._start_segment(ts)
-            return
+            return True
         if ts - last > self.gap_s or last - ts > self.gap_s:
             self._end_segment()
             if ts > last:
@@ -383,11 +397,12 @@ class Pipeline:
             else:
                 self.counters["rewinds"] += 1
             self._start_segment(ts)
-            return
+            return True
         self._advance(self._tick_ceil(ts))
         while self._next_boundary <= ts:
             out.append(self._boundary_estimate(self._next_boundary))
             self._next_boundary += self.period
+        return True
 
     def _start_segment(self, ts: float) -> None:
         k0 = self._tick_ceil(ts)
