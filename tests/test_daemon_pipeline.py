@@ -74,12 +74,6 @@ def test_daemon_loses_no_frame_and_converges(rig, drive) -> None:
     assert published[-1]["mass_kg"] == published[-2]["mass_kg"]  # held while stale
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="core: MassEstimator.update() depends on how the same rows are split across calls "
-    "(Pipeline.poll between feeds splits them differently: identical rows, ~1.3 kg apart after "
-    "120 s; one call vs 53 vs 192 vs row by row all differ) - reported to the estimator helper",
-)
 def test_daemon_estimates_like_a_direct_replay(rig, drive) -> None:
     r = _live(rig, drive)
     last_t = drive[-1].timestamp

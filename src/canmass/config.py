@@ -96,7 +96,7 @@ class SignalSource:
 
     ``si = (decoded * scale + offset) * factor + shift`` where ``factor``/``shift`` come from
     ``unit`` (the DBC's unit when the config gives none; resolved against the DBC by
-    ``canmass.dbc.bind``).
+    ``canmass.core.decode.bind``).
     """
 
     role: str
