@@ -81,27 +81,31 @@ def make_wind(
     n: int,
     dt: float,
     *,
-    gust_std_mps: float = 1.5,
+    steady_max_mps: float = 5.0,
+    turbulence_intensity: float = 0.25,
+    traffic_gust_std_mps: float = 0.4,
     gust_tau_s: float = 4.0,
     n_gusts_per_min: float = 1.0,
 ) -> tuple[np.ndarray, float, float]:
-    """Wind speed and direction: a steady wind plus a gust process.
+    """Wind speed and direction: a steady wind plus gusts.
 
     Returns (gust component along the road per sample, m/s; steady speed m/s; steady direction,
     rad). The along-road component of the steady wind depends on the heading and is added by the
-    caller. The gust process is first-order (Ornstein-Uhlenbeck) turbulence plus a few discrete
-    1-cosine gusts.
+    caller. Gusts: first-order (Ornstein-Uhlenbeck) turbulence whose standard deviation is the
+    turbulence intensity times the steady wind plus a floor for the wake of other traffic, and a
+    few discrete 1-cosine gusts of similar scale (2–8 s).
     """
-    steady = float(rng.uniform(0.0, 5.0))
+    steady = float(rng.uniform(0.0, steady_max_mps))
     direction = float(rng.uniform(0.0, 2 * np.pi))
+    std = traffic_gust_std_mps + turbulence_intensity * steady
     a = np.exp(-dt / gust_tau_s)
-    white = rng.normal(size=n) * gust_std_mps * np.sqrt(1 - a * a)
-    gust = signal.lfilter([1.0], [1.0, -a], white)
+    white = rng.normal(size=n) * std * np.sqrt(1 - a * a)
+    gust = signal.lfilter([1.0], [1.0, -a], white, zi=[a * std * rng.normal()])[0]
     n_gusts = rng.poisson(n_gusts_per_min * n * dt / 60.0)
     for _ in range(n_gusts):
         length = int(rng.uniform(2.0, 8.0) / dt)
         start = int(rng.integers(0, max(1, n - length)))
-        amp = rng.normal(0.0, 4.0)
+        amp = rng.normal(0.0, 2.0 * std)
         shape = 0.5 * (1 - np.cos(2 * np.pi * np.arange(length) / length))
         gust[start : start + length] += amp * shape[: n - start]
     return gust, steady, direction
