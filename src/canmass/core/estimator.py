@@ -2,17 +2,20 @@
 
 Rows (design.md, eq. 11–15): ``A = [g·cos α, a_CAN, ρ/2·A_f·v²]``, ``B = F − m_rot·dv/dt``,
 ``X = [m·f_r, m, c_x]``; the mass is ``X[1]``. Column 0 is exact (mixed LS–TLS), the other columns
-and ``B`` carry the (filtered) noise stds ``noise_std`` (4 values, one per column of ``[A B]``).
+and ``B`` carry the (filtered) noise stds ``noise_std`` (4 values, one per column of ``[A B]``);
+the solver adds an online equation-error estimate to ``B`` (``adapt_output``, see
+:func:`canmass.core.tls.solve_from_r`) because unmodelled forces, not sensor noise, dominate.
 
-Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E):
+Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E; batches are cut by row count):
 
 1. outlier treatment (eq. 16–19, robust band; :mod:`canmass.core.outliers`) with a batch fit;
-2. excitation test (eq. 20, scale-free: :func:`canmass.core.outliers.relative_excitation`); a
-   batch that fails is kept and more rows are buffered (the paper's "more data is buffered"), up to
+2. excitation test (eq. 20, scale-free: :func:`canmass.core.outliers.relative_excitation`,
+   threshold ``excitation_max``, default ``DEFAULT_EXCITATION_MAX``); a batch that fails is kept
+   and more rows are buffered (the paper's "more data is buffered"), up to
    ``MAX_BUFFER_BATCHES`` batches, after which the oldest rows slide out;
-3. load-change test (innovation of the batch against the running solution, see
-   :meth:`MassEstimator._innovation`);
-4. the incremental update (eq. 5–10) of the solver; each row enters the solver at most once, so
+3. load-change test on the last ``LOAD_WINDOW`` batches (:meth:`MassEstimator._load_test`);
+4. a second, *running* band against the converged solution (:meth:`MassEstimator._feed_banded`);
+5. the incremental update (eq. 5–10) of the solver. Each row enters the solver at most once, so
    the running solution equals batch TLS on all accepted rows (the paper's overlapping sliding
    window is not used: it would count rows twice).
 
@@ -20,28 +23,33 @@ Uncertainty (``mass_std_kg``). The rows come from a 1 Hz low-pass sampled at 10 
 rows are strongly correlated, and the residual is dominated by unmodelled forces (gusts, cornering,
 grade error) rather than by sensor noise. The classical TLS covariance (white rows, residual-based
 σ) is therefore several times too small. This module uses a *batch-means sandwich* (cluster-robust
-covariance with the batches as clusters, plus a Bartlett-weighted lag-1 term between contiguous
-batches, i.e. Newey–West on batch scores)::
+covariance with the batches as clusters, Bartlett-weighted lag terms between contiguous batches,
+i.e. Newey–West on batch scores, and the cluster-jackknife leverage correction)::
 
-    cov = (AᵀA − C)⁻¹ · Ŝ · (AᵀA − C)⁻¹ · K/(K − p),
-    Ŝ = Σ_k u_k u_kᵀ + ½·Σ_k (u_k u_{k−1}ᵀ + u_{k−1} u_kᵀ),   u_k = Σ_{i∈k} a_i(b_i − a_iᵀx) + n_k·h
+    cov = (AᵀA − C)⁻¹ · Ŝ · (AᵀA − C)⁻¹ · (K − 1)/K · (t_ν(0.977)/2)²,   ν = K − p
+    Ŝ = Σ_k ũ_k ũ_kᵀ + Σ_l (1 − l/(L+1))·Σ_k (u_k u_{k−l}ᵀ + u_{k−l} u_kᵀ)
+    u_k = Σ_{i∈k} a_i(b_i − a_iᵀx) + n_k·h,   ũ_k = (I − M_k·(AᵀA − C)⁻¹)⁻¹·u_k
 
 where ``C`` is the TLS noise correction of the normal equations, ``h = C·x/N`` the per-row share
-of it (so that Σ u_k = 0), K the (effective) number of batches and p = 3. It needs no model of
-the correlation: any correlation shorter than a batch (5 s ≫ the filter's ~0.3 s) is summed inside
-``u_k``; the lag-1 term covers correlation reaching into the next batch. It is kept in constant
-memory for the *current* x (``u_k`` is linear in ``[1, x, h]``, so Ŝ is a fixed quadratic form
-whose 3·7·3·7 coefficients are accumulated; :class:`ScoreStats`). The reported variance is the
-larger of this and the classical one. Why not a per-batch autocorrelation estimate: it needs
-a model of how the residual and regressor correlations combine (the product, not either one),
-and 50 correlated rows estimate an autocorrelation poorly; batch means need neither.
+of it (so that Σ u_k = 0), ``M_k`` the batch's ``AᵀA``, K the (effective) number of batches,
+p = 3, L = ``COV_LAGS``. It needs no model of the correlation: correlation shorter than a batch
+(5 s ≫ the filter's ~0.3 s) is summed inside ``u_k``; the lag terms cover correlation reaching
+into the next batches. The leverage correction matters while few strongly excited batches
+dominate; the Student factor widens a std estimated from few batches so that ±2σ keeps its
+coverage. All of it is kept in bounded memory for the *current* x (``u_k`` is linear in
+``[1, x, h]``; :class:`ScoreStats`). The reported variance is the larger of this and the classical
+one. Why not a per-batch autocorrelation estimate: it needs a model of how residual and regressor
+correlations combine (the product, not either one), and 50 correlated rows estimate an
+autocorrelation poorly; batch means need neither. VALID additionally needs ``VALID_MIN_BATCHES``
+batches, because VALID is chosen when the estimated std is small, and with few batches that
+selects the estimates whose std is underestimated.
 
 Statuses produced: NO_DATA (no solution yet), CONVERGING, VALID (``mass_std/mass <=
-valid_rel_std`` after ``min_updates`` batches; left again only above ``VALID_HYSTERESIS`` times
-the threshold), LOAD_CHANGE (a jump was detected; until VALID again), OUT_OF_RANGE (the solution
-left ``mass_min_kg..mass_max_kg``; the mass is clamped). STALE and FAULT are set by the pipeline
-and the daemon. State changes happen in :meth:`update` only; :meth:`estimate` is a read that never
-raises.
+valid_rel_std`` after ``max(min_updates, VALID_MIN_BATCHES)`` batches; left again only above
+``VALID_HYSTERESIS`` times the threshold), LOAD_CHANGE (a jump was detected; until VALID again),
+OUT_OF_RANGE (the solution left ``mass_min_kg..mass_max_kg``; the mass is clamped). STALE and FAULT
+are set by the pipeline and the daemon. State changes happen in :meth:`update` only;
+:meth:`estimate` is a read that never raises.
 """
 
 from __future__ import annotations
@@ -87,18 +95,22 @@ MIN_KEPT_FRACTION = 0.5
 VALID_MIN_BATCHES = 15
 #: VALID is left only when the relative std exceeds this multiple of ``valid_rel_std``.
 VALID_HYSTERESIS = 1.5
-#: Load change: the mass offset of the last LOAD_WINDOW accepted batches against the running
-#: solution, above LOAD_Z calibrated sigmas ...
-LOAD_WINDOW = 12
-LOAD_Z = 5.0
-#: Windows beyond this many calibrated sigmas are not used to calibrate the scale.
-LOAD_Z_CAL = 2.0
+#: Load change: the mass offset of the last LOAD_WINDOW accepted batches (tested from
+#: LOAD_WINDOW_MIN on) against the running solution, above LOAD_Z sigmas ...
+LOAD_WINDOW = 6
+LOAD_WINDOW_MIN = 4
+LOAD_Z = 4.0
 #: ... and at least this fraction of the running mass, on LOAD_PERSIST consecutive batches,
 LOAD_MIN_REL = 0.03
 LOAD_PERSIST = 3
+#: ... also after dropping the LOAD_TRIM window batches that pull the offset most.
+LOAD_TRIM = 2
+LOAD_Z_TRIM = 3.0
 #: Running band (second outlier stage) half-width in robust sigmas of the running residual.
 RUN_BAND_SIGMA = 3.0
-#: Values remembered to calibrate the load-change statistic / running band, and the minimum.
+#: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE).
+RUN_REJECT_RESTART = 6
+#: Batch residual scales remembered for the running band, and the minimum before it applies.
 LOAD_HISTORY = 60
 LOAD_HISTORY_MIN = 10
 #: Two accepted batches closer than this (s) count as contiguous for the lag covariance terms.
@@ -269,6 +281,14 @@ class ScoreStats:
 # the estimator
 
 
+def _unrows(w: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return (
+        np.array(w["t"], dtype=float).reshape(-1),
+        np.array(w["A"], dtype=float).reshape(-1, N_INPUTS),
+        np.array(w["B"], dtype=float).reshape(-1),
+    )
+
+
 def _ls_fit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Ordinary least squares; ``ValueError`` when the inputs are rank deficient."""
     if a.shape[0] <= a.shape[1]:
@@ -326,7 +346,6 @@ class MassEstimator:
             "batches_no_excitation": 0,
             "load_changes": 0,
         }
-        self._z_hist: list[float] = []
         self._sig_hist: list[float] = []
         self._window: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (t, A, B) per batch
         self._alarm = 0
@@ -363,8 +382,10 @@ class MassEstimator:
         self.stats = ScoreStats(N_INPUTS, self.settings.forgetting)
         self.updates = 0
         self._window = []
+        self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._alarm = 0
         self._alarm_sign = 0.0
+        self._run_rejects = 0
 
     def _default_mass(self) -> float:
         if self.mass_prior_kg is not None:
@@ -457,9 +478,10 @@ class MassEstimator:
         self.updates += 1
         self.counters["batches_accepted"] += 1
 
-    def _window_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _window_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per window batch: ``g_k = A2ᵀ·e`` and ``M2_k = A2ᵀA2`` with ``A2 = [g·cos α, a_CAN]``
-        and ``e = B − A·x`` the residual against the running solution, after a robust band
+        and ``e = B − A·x`` the residual against the running solution (plus the window's
+        full ``AᵀA``), after a robust band
         (:func:`outlier_treatment` with LS) on the whole window: a curve or gust that covers a
         batch is absorbed by that batch's own fit, but stands out against the window's."""
         a = np.vstack([w[1] for w in self._window])
@@ -480,7 +502,8 @@ class MassEstimator:
         ak, ek, ik = a2[keep], e[keep], idx[keep]
         np.add.at(g, ik, ak * ek[:, None])
         np.add.at(m2, ik, ak[:, :, None] * ak[:, None, :])
-        return g, m2
+        a3 = a[keep]
+        return g, m2, a3.T @ a3
 
     @staticmethod
     def _offset(g: np.ndarray, m2: np.ndarray) -> tuple[float, float]:
@@ -493,55 +516,76 @@ class MassEstimator:
             return math.nan, math.nan
         return float((inv @ gs)[1]), float(inv[1, 1])
 
-    def _load_test(self, x: np.ndarray) -> bool:
+    def _load_test(self, x: np.ndarray) -> str:
         """Innovation test of the recent window against the running solution ``x``.
 
         The residual ``e = B − A·x`` of the last ``LOAD_WINDOW`` accepted batches (their own band
-        applied, the running band not) is regressed on ``[g·cos α, a_CAN]`` (the drag is kept at
-        the running value): the coefficient of ``a_CAN`` is the window's mass offset ``Δm``, and
-        ``ζ = Δm/√H'₂`` (``H'₂`` the eq. 20 entry of the window). The scale ``s`` of ζ
-        (equation-error σ times the correlation inflation) is calibrated on past in-control
-        windows (robust, centred on 0). Test: ``|Δm| > LOAD_Z·√(s²·H'₂ + var(m̂))`` — the running
-        mass's own (honest) variance counts too — and ``|Δm| > LOAD_MIN_REL·m̂``, with the same
-        sign on ``LOAD_PERSIST`` consecutive batches. A single 5 s batch carries too little mass
-        information for this; a 60 s window does. On confirmation the change point inside the
-        window is located (least-squares split of the batch scores) and the solver restarts on
-        the batches after it. Returns True when it restarted.
+        applied, the running band not; a robust band over the whole window) is regressed on
+        ``[g·cos α, a_CAN]`` (the drag kept at the running value): the coefficient of ``a_CAN``
+        is the window's mass offset ``Δm``. Its standard deviation is taken from the running
+        solution's honest variance scaled by information, ``sd = σ(m̂)·√(H₂,win/H₂,run + 1)``
+        (``H₂`` the eq. 20 entries of the window and of all accepted rows; the ``+ 1`` counts the
+        running estimate's own error — conservative, and right when the window is held out).
+        A batch is a candidate when ``|Δm| > LOAD_Z·sd`` and ``|Δm| > LOAD_MIN_REL·m̂``;
+        candidates are *held* out of the solver; ``LOAD_PERSIST`` consecutive candidates of one
+        sign confirm the change: the change point inside the window is located (least-squares
+        split of the batch scores) and the solver restarts on the batches after it. A single
+        5 s batch carries too little mass information for this; a window of several does.
+        Returns ``"restart"``, ``"hold"`` or ``"ok"``.
         """
-        if len(self._window) < LOAD_WINDOW:
-            return False
-        g, m2 = self._window_scores(x)
-        dm, h2 = self._offset(g, m2)
-        if not (math.isfinite(dm) and math.isfinite(h2) and h2 > 0):
-            return False
-        zeta = dm / math.sqrt(h2)
-        cand = False
-        scale = 0.0
-        if len(self._z_hist) >= LOAD_HISTORY_MIN:
-            scale = MAD_TO_SIGMA * float(np.median(np.abs(self._z_hist)))
-            run_std = self.mass_std()
-            run_var = run_std * run_std if math.isfinite(run_std) else 0.0
-            sd = math.sqrt(scale * scale * h2 + run_var)
-            cand = (
-                scale > 0
-                and math.isfinite(run_std)
-                and abs(dm) > LOAD_Z * sd
-                and abs(dm) > LOAD_MIN_REL * abs(float(x[MASS_INDEX]))
-            )
+        if len(self._window) < LOAD_WINDOW_MIN:
+            return "ok"
+        g, m2, m3 = self._window_scores(x)
+        dm, _ = self._offset(g, m2)
+        run_std = self.mass_std()
+        try:
+            h2_win = float(np.linalg.inv(m3)[MASS_INDEX, MASS_INDEX])
+            h2_run = float(np.linalg.inv(self.stats.M)[MASS_INDEX, MASS_INDEX])
+        except np.linalg.LinAlgError:
+            return "ok"
+        if not (
+            math.isfinite(dm)
+            and math.isfinite(run_std)
+            and math.isfinite(h2_win)
+            and h2_win > 0
+            and h2_run > 0
+        ):
+            self._alarm = 0
+            return "ok"
+        sd = run_std * math.sqrt(h2_win / h2_run + 1.0)
+        m_abs = abs(float(x[MASS_INDEX]))
+        cand = abs(dm) > LOAD_Z * sd and abs(dm) > LOAD_MIN_REL * m_abs
+        if cand and len(self._window) > LOAD_TRIM + 2:
+            # a load change moves every later batch; a curve or gust moves one or two: the
+            # offset must survive dropping the LOAD_TRIM batches that pull it most
+            try:
+                inv2 = np.linalg.inv(m2.sum(axis=0))
+            except np.linalg.LinAlgError:
+                inv2 = None
+            if inv2 is not None:
+                pull = (g @ inv2.T)[:, 1] * math.copysign(1.0, dm)
+                keep = np.argsort(pull)[: len(self._window) - LOAD_TRIM]
+                dm_t, h2_t = self._offset(g[keep], m2[keep])
+                scale = math.sqrt(h2_t / h2_win) if h2_t > 0 and h2_win > 0 else math.inf
+                cand = (
+                    math.isfinite(dm_t)
+                    and dm_t * dm > 0
+                    and abs(dm_t) > LOAD_Z_TRIM * sd * max(scale, 1.0)
+                    and abs(dm_t) > LOAD_MIN_REL * m_abs
+                )
         if not cand:
             self._alarm = 0
-            # calibrate only on in-control windows: a slowly rising offset must not raise the
-            # scale it is tested against (values beyond LOAD_Z_CAL·scale are left out)
-            if not (scale > 0 and abs(zeta) > LOAD_Z_CAL * scale):
-                self._z_hist.append(zeta)
-            if len(self._z_hist) > LOAD_HISTORY:
-                del self._z_hist[: len(self._z_hist) - LOAD_HISTORY]
-            return False
+            return "ok"
         sign = math.copysign(1.0, dm)
         self._alarm = self._alarm + 1 if sign == self._alarm_sign else 1
         self._alarm_sign = sign
         if self._alarm < LOAD_PERSIST:
-            return False
+            return "hold"
+        self._restart_from_window(g, m2)
+        return "restart"
+
+    def _restart_from_window(self, g: np.ndarray, m2: np.ndarray) -> None:
+        """Restart the solver on the window's batches after the change point."""
         # change point: the split maximising the explained score g_postᵀ·M_post⁻¹·g_post
         best, split = -math.inf, len(self._window) - 1
         for j in range(len(self._window)):
@@ -560,7 +604,6 @@ class MassEstimator:
         for t, a, b in seed:
             self._feed(a, b, t)
         self._refresh()
-        return True
 
     def _accept(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
         """Load-change test, running band, then the incremental update; refresh the estimate."""
@@ -575,8 +618,15 @@ class MassEstimator:
             self._window.append((t, a, b))
             if len(self._window) > LOAD_WINDOW:
                 del self._window[0]
-            if self._load_test(x):
+            verdict = self._load_test(x)
+            if verdict == "restart":
                 return
+            if verdict == "hold":
+                self._held.append((t, a, b))
+                return
+            for th, ah, bh in self._held:  # not confirmed: they were ordinary batches
+                self._feed_banded(ah, bh, th, x)
+            self._held = []
         self._feed_banded(a, b, t, x)
         self._refresh()
 
@@ -600,8 +650,15 @@ class MassEstimator:
             if n_keep < max(MIN_KEPT_FRACTION * a.shape[0], N_INPUTS + 2):
                 self.counters["batches_outliers"] += 1
                 self._push_sig(sig_b)
+                self._run_rejects += 1
+                if self.settings.load_change and self._run_rejects >= RUN_REJECT_RESTART:
+                    # the data no longer fit the running solution: a change the window test
+                    # could not confirm (too little excitation); restart rather than stall
+                    g, m2, _ = self._window_scores(x)
+                    self._restart_from_window(g, m2)
                 return
             a, b, t = a[keep], b[keep], t[keep]
+        self._run_rejects = 0
         self._push_sig(sig_b)
         self._feed(a, b, t)
 
@@ -691,11 +748,12 @@ class MassEstimator:
             "buffer": rows(self._buf_a, self._buf_b, self._buf_t),
             "need": self._need,
             "updates": self.updates,
-            "z_hist": list(self._z_hist),
             "sig_hist": list(self._sig_hist),
             "window": [rows(a, b, t) for t, a, b in self._window],
+            "held": [rows(a, b, t) for t, a, b in self._held],
             "alarm": self._alarm,
             "alarm_sign": self._alarm_sign,
+            "run_rejects": self._run_rejects,
             "load_change": self._load_change,
             "valid": self._valid,
             "status": self._status.name,
@@ -746,18 +804,12 @@ class MassEstimator:
             obj._buf_b = np.array(buf["B"], dtype=float).reshape(-1)
             obj._need = int(d["need"])
             obj.updates = int(d["updates"])
-            obj._z_hist = [float(z) for z in d["z_hist"]]
             obj._sig_hist = [float(z) for z in d["sig_hist"]]
-            obj._window = [
-                (
-                    np.array(w["t"], dtype=float).reshape(-1),
-                    np.array(w["A"], dtype=float).reshape(-1, N_INPUTS),
-                    np.array(w["B"], dtype=float).reshape(-1),
-                )
-                for w in d["window"]
-            ]
+            obj._window = [_unrows(w) for w in d["window"]]
+            obj._held = [_unrows(w) for w in d["held"]]
             obj._alarm = int(d["alarm"])
             obj._alarm_sign = float(d["alarm_sign"])
+            obj._run_rejects = int(d["run_rejects"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
             obj._status = Status[d["status"]]
