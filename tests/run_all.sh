@@ -94,14 +94,26 @@ trap 'rm -rf "$REPORTS"' EXIT
 
 # --- 4. native tests ---------------------------------------------------------------------------
 say "pytest (native, not vcan)"
-"$PY" -m pytest -q -m "not vcan" --junitxml="$REPORTS/native.xml" -p no:cacheprovider
+"$PY" -m pytest -q -m "not vcan" --junitxml="$REPORTS/native.xml" -p no:cacheprovider \
+    --basetemp="$REPORTS/native-tmp"
 pytest_rc $? "native pytest"
 NATIVE_COUNT=$(junit_count "$REPORTS/native.xml")
 
 # --- 5. vcan tests, on a real vcan0 (one guest boot) --------------------------------------------
+say "vcan test data (simulated drives and their replays, natively)"
+# Python in the guest is ~20x slower: byte-compile and simulate here, the guest only reads.
+"$PY" -m compileall -q src tests >/dev/null || true
+if "$PY" tests/vcan/vcan_support.py prepare "$REPORTS/vcan-data"; then
+    export CANMASS_VCAN_CACHE="$REPORTS/vcan-data"
+else
+    failed+=("vcan test data")
+fi
+
 say "pytest -m vcan tests/vcan (real vcan0 via tests/with_vcan.py)"
 CANMASS_VCAN_REQUIRED=1 python3 "$ROOT/tests/with_vcan.py" --timeout "$VCAN_TIMEOUT" -- \
-    "$PY" -m pytest -v -m vcan tests/vcan --junitxml="$REPORTS/vcan.xml" -p no:cacheprovider
+    "$PY" -m pytest -v -m vcan tests/vcan --junitxml="$REPORTS/vcan.xml" -p no:cacheprovider \
+    -p no:hypothesispytest \
+    --basetemp="$REPORTS/vcan-tmp"
 pytest_rc $? "vcan pytest"
 VCAN_COUNT=$(junit_count "$REPORTS/vcan.xml")
 
