@@ -241,29 +241,31 @@ $B mkdir -p /proc /sys /dev /mnt
 $B mount -t proc proc /proc
 $B mount -t sysfs sysfs /sys
 $B mount -t devtmpfs devtmpfs /dev
+say() { echo "with_vcan-guest: $*" > /dev/console; }
+off() { $B sync; echo o > /proc/sysrq-trigger; $B poweroff -f; $B sleep 10; }
 job=""
 for w in $($B cat /proc/cmdline); do
   case "$w" in withvcan.job=*) job="${w#withvcan.job=}";; esac
 done
-say() { echo "with_vcan-guest: $*" > /dev/console; }
 for m in __MODULES__; do
   [ -f /lib/mod/$m.ko ] && { $B insmod /lib/mod/$m.ko || say "insmod $m failed"; }
 done
 if ! $B mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000__CACHE__ hostroot /mnt; then
-  say "cannot mount the host root over 9p"
-  echo o > /proc/sysrq-trigger; $B sleep 5
+  say "cannot mount the host root over 9p"; off
 fi
-$B mount --move /proc /mnt/proc
-$B mount --move /sys /mnt/sys
-$B mount --move /dev /mnt/dev
-$B mount -t tmpfs tmpfs /mnt/run
+# Fresh guest instances over the host's /proc, /sys, /dev (never the host's, seen through 9p).
+$B mount -t proc proc /mnt/proc || { say "cannot mount /proc"; off; }
+$B mount -t sysfs sysfs /mnt/sys || { say "cannot mount /sys"; off; }
+$B mount -t devtmpfs devtmpfs /mnt/dev || { say "cannot mount /dev"; off; }
+if [ "$($B stat -f -c %T /mnt/proc)" != proc ] || [ ! -e /mnt/proc/self/stat ]; then
+  say "/proc in the chroot is not the guest's procfs"; off
+fi
+$B mount -t tmpfs tmpfs /mnt/run || say "cannot mount /run"
 $B mkdir -p /mnt/dev/shm /mnt/dev/pts
-$B mount -t tmpfs tmpfs /mnt/dev/shm
-$B mount -t devpts devpts /mnt/dev/pts
+$B mount -t tmpfs tmpfs /mnt/dev/shm || say "cannot mount /dev/shm"
+$B mount -t devpts devpts /mnt/dev/pts || say "cannot mount /dev/pts"
 $B chroot /mnt /bin/sh "$job" || say "job script failed to start"
-$B sync
-echo o > /mnt/proc/sysrq-trigger
-$B sleep 10
+off
 """
 
 GUEST_JOB = r"""#!/bin/sh
@@ -381,7 +383,7 @@ def qemu_command(
         "-append",
         f"console=ttyS0 quiet panic=-1 withvcan.job={job}",
         "-virtfs",
-        "local,path=/,mount_tag=hostroot,security_model=passthrough,id=r0",
+        "local,path=/,mount_tag=hostroot,security_model=passthrough,multidevs=remap,id=r0",
     ]
 
 
