@@ -161,7 +161,7 @@ class EstimatorSettings:
     outlier_passes: int = 5
     excitation_max: float | None = None  #: eq. 20, scale-free: max relative mass std of a batch
     valid_rel_std: float = 0.01  #: VALID once mass_std_kg / mass_kg is below this
-    min_updates: int = 15  #: batches before VALID (the estimator never goes below 15)
+    min_updates: int = 4  #: batches before a solution is reported (VALID needs >= 15)
     load_change: bool = True
 
 
