@@ -189,3 +189,12 @@ def test_cli_simulate(tmp_path: Path, capsys) -> None:
         assert rc == 2 and needle in err and "Traceback" not in err
     rc = main(["simulate", "--mass", "2000", "--duration", "1", "--out", str(tmp_path / "e.xyz")])
     assert rc == 2 and "xyz" in capsys.readouterr().err
+
+
+def test_roles_sharing_a_signal_are_warned_about() -> None:
+    from canmass.sim.simulate import shared_signal_warnings
+
+    cfg = load_config(ROOT / "config" / "examples" / "hyundai_kona_dct.yaml")
+    warnings = shared_signal_warnings(cfg)
+    assert any("vehicle_speed" in w and "wheel_speed_rl" in w for w in warnings)
+    assert shared_signal_warnings(load_config()) == []

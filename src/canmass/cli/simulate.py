@@ -110,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         result.write(args.out, args.truth)
     except (OSError, ValueError) as e:
         return fail(f"cannot write: {e}")
+    for w in result.truth["warnings"]:
+        print(f"canmass simulate: warning: {w}", file=sys.stderr)
     st = result.truth["stats"]
     print(
         f"wrote {args.out}: {len(result.frames)} frames, {args.duration:g} s, {args.profile}, "

@@ -65,6 +65,22 @@ def resolve_load_changes(
     return out
 
 
+def shared_signal_warnings(cfg: Config) -> list[str]:
+    """Roles that map to the same DBC signal: the simulator can write only one value there."""
+    users: dict[tuple[str, str], list[str]] = {}
+    for role, sources in cfg.signals.items():
+        for src in sources:
+            users.setdefault((src.message, src.signal), []).append(role)
+    out = []
+    for (msg, sig), roles in users.items():
+        if len(roles) > 1:
+            out.append(
+                f"{cfg.path}:signals: {', '.join(roles)} share {msg}.{sig}; the simulator writes "
+                f"the value of {roles[-1]} there"
+            )
+    return out
+
+
 def mass_at(truth: dict[str, Any], t: float) -> float:
     """The true mass at simulation time ``t`` (s from the start) from a truth record."""
     m = float(truth["mass_kg"])
@@ -111,6 +127,7 @@ def simulate(
     )
     drive = simulate_drive(cfg, spec)
     frames, periods = encode_drive(cfg, db, drive, seed=seed, noise_scale=noise_scale, t0=t0)
+    warnings = shared_signal_warnings(cfg)
     segments = []
     m, start = float(mass_kg), 0.0
     lc = []
@@ -142,5 +159,6 @@ def simulate(
         "message_periods_s": periods,
         "frames": len(frames),
         "stats": drive.info,
+        "warnings": warnings,
     }
     return SimResult(frames=frames, drive=drive, truth=truth)
