@@ -191,10 +191,16 @@ def test_cli_simulate(tmp_path: Path, capsys) -> None:
     assert rc == 2 and "xyz" in capsys.readouterr().err
 
 
-def test_roles_sharing_a_signal_are_warned_about() -> None:
+def test_roles_sharing_a_signal_are_warned_about(tmp_path: Path) -> None:
+    import yaml
+
     from canmass.sim.simulate import shared_signal_warnings
 
-    cfg = load_config(ROOT / "config" / "examples" / "hyundai_kona_dct.yaml")
-    warnings = shared_signal_warnings(cfg)
-    assert any("vehicle_speed" in w and "wheel_speed_rl" in w for w in warnings)
+    doc = yaml.safe_load((ROOT / "config" / "canmass.yaml").read_text())
+    doc["dbc"] = str(ROOT / "dbc" / "canmass.dbc")
+    doc["signals"]["vehicle_speed"] = {"message": "WheelSpeeds", "signal": "WheelSpeedRL"}
+    p = tmp_path / "shared.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    warnings = shared_signal_warnings(load_config(p))
+    assert len(warnings) == 1 and "vehicle_speed" in warnings[0] and "wheel_speed_rl" in warnings[0]
     assert shared_signal_warnings(load_config()) == []
