@@ -280,6 +280,52 @@ def goals(grid: dict[str, list[RunResult]], lc: list[RunResult], wall_s: float) 
     return out
 
 
+def attribute(args: argparse.Namespace) -> int:
+    """Which unmodelled disturbance costs how much: the goal metrics with each one alone."""
+    from canmass.sim.physics import DISTURBANCES
+
+    cases: list[tuple[str, tuple[str, ...]]] = [("none", ())]
+    cases += [(d, (d,)) for d in DISTURBANCES if d != "cornering"]
+    cases += [("bends+cornering", ("bends", "cornering")), ("all", DISTURBANCES)]
+    seeds = range(1, min(args.seeds, 3) + 1)
+    tasks = [
+        Task(m, p, nz, s, args.duration, ("tls",), disturbances=d)
+        for _, d in cases
+        for p in (args.profile or PROFILES)
+        for nz in (args.noise or (1.0,))
+        for m in MASSES
+        for s in seeds
+    ]
+    wall0 = time.perf_counter()
+    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
+    results: list[RunResult] = []
+    with ctx.Pool(args.jobs) as pool:
+        for i, res in enumerate(pool.imap_unordered(_run, tasks), start=1):
+            results.extend(res)
+            print(f"\r{i}/{len(tasks)} drives", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    print(
+        f"bench_accuracy --attribute: {len(seeds)} seeds x {len(MASSES)} masses x "
+        f"{len(args.profile or PROFILES)} profiles per case, TLS, {args.duration:g} s, "
+        f"wall {time.perf_counter() - wall0:.0f} s"
+    )
+    print(
+        f"{'disturbances':<16} | {'median|e|>200':>13} | {'worst>300':>9} | {'runs ≤1 %':>9} |"
+        f" {'coverage':>8}"
+    )
+    for name, d in cases:
+        runs = [r for r in results if r.task.disturbances == d]
+        vals = [abs(e) for r in runs for t, e in zip(r.t, r.err, strict=True) if t >= 200]
+        worst = [worst_after(r, 300) for r in runs]
+        cov, _ = coverage(runs)
+        ok = sum(w <= 1.0 for w in worst)
+        print(
+            f"{name:<16} | {statistics.median(vals) if vals else math.nan:12.2f}% |"
+            f" {max(worst, default=math.nan):8.2f}% | {ok:4d}/{len(worst):<4d} | {100 * cov:7.1f}%"
+        )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (5)")
@@ -300,7 +346,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
     ap.add_argument("--profile", action="append", choices=PROFILES, help="profiles (both)")
+    ap.add_argument(
+        "--attribute",
+        action="store_true",
+        help="instead of the grid: each disturbance alone (and none, and all), TLS, noise 1",
+    )
     args = ap.parse_args(argv)
+    if args.attribute:
+        return attribute(args)
 
     dist = None
     if args.disturbances is not None:
