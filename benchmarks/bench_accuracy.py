@@ -286,7 +286,11 @@ def attribute(args: argparse.Namespace) -> int:
 
     cases: list[tuple[str, tuple[str, ...]]] = [("none", ())]
     cases += [(d, (d,)) for d in DISTURBANCES if d != "cornering"]
-    cases += [("bends+cornering", ("bends", "cornering")), ("all", DISTURBANCES)]
+    cases += [
+        ("bends+cornering", ("bends", "cornering")),
+        ("wind+bends", ("wind", "bends")),
+        ("all", DISTURBANCES),
+    ]
     seeds = range(1, min(args.seeds, 3) + 1)
     tasks = [
         Task(m, p, nz, s, args.duration, ("tls",), disturbances=d)

@@ -295,8 +295,6 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     lookahead = (prof.v_range_kmh[1] / 3.6) ** 2 / (2 * min(1.0, -prof.a_min)) + 50
     k_ahead = curvature_ahead(road, lookahead_m=min(lookahead, 600.0))
     gust, w_steady, w_dir = make_wind(rng_wind, max(n, round(horizon / DT)) + 1, DT)
-    heading = np.cumsum(road.curvature) * DS_M
-    w_road = w_steady * np.cos(heading - w_dir) if "wind" in on else np.zeros_like(heading)
     if "gusts" not in on:
         gust[:] = 0.0
     ambient = cfg.has("ambient_temperature") or cfg.has("ambient_pressure")
@@ -310,6 +308,8 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     sin_s = np.sin(road.grade)
     cos_s = np.cos(road.grade)
     kappa_s = road.curvature if "bends" in on else np.zeros_like(road.curvature)
+    heading = np.cumsum(kappa_s) * DS_M  # a straight road without bends
+    w_road = w_steady * np.cos(heading - w_dir) if "wind" in on else np.zeros_like(heading)
     if "bends" not in on:
         k_ahead = np.zeros_like(k_ahead)
     c_corner = 1.0 / (pt.cornering_stiffness * G) if "cornering" in on else 0.0
