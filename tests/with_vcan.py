@@ -277,6 +277,10 @@ ip link add dev vcan0 type vcan || fail "guest kernel cannot create vcan0"
 ip link set up vcan0 || fail "cannot set vcan0 up in the guest"
 hostname vcan-guest 2>/dev/null || true
 . "$J/env.sh"
+# Temporary files on the guest's own tmpfs: QEMU's 9p cannot truncate or stat a file that was
+# unlinked while open (tempfile.TemporaryFile, pytest's capture), which fails with ENOENT.
+export WITH_VCAN_HOST_TMPDIR="${TMPDIR:-/tmp}"
+mkdir -p /run/with_vcan-tmp && export TMPDIR=/run/with_vcan-tmp
 cd __CWD__ || fail "cannot cd to __CWD__ in the guest"
 touch "$J/started"
 __CMD__ > "$J/stdout" 2> "$J/stderr" < /dev/null
@@ -499,9 +503,13 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     return args, cmd
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM received."""
+
+
 def _terminate(signum: int, frame: object) -> None:
     """SIGTERM: unwind (the finally blocks kill QEMU and clean up)."""
-    raise KeyboardInterrupt
+    raise Terminated
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -537,9 +545,9 @@ def main(argv: list[str] | None = None) -> int:
     except NoVcan as exc:
         log(f"cannot provide vcan0: {exc}")
         return EXIT_NO_VCAN
-    except KeyboardInterrupt:
-        log("interrupted")
-        return 130
+    except KeyboardInterrupt as exc:
+        log("terminated" if isinstance(exc, Terminated) else "interrupted")
+        return 143 if isinstance(exc, Terminated) else 130
 
 
 if __name__ == "__main__":
