@@ -49,7 +49,7 @@ class Drive:
 
 
 #: The convergence drive (>= 180 s, high dynamics) and a short one for the fault tests.
-CONVERGE = Drive("converge", 2038.0, "high", 240.0, 2)
+CONVERGE = Drive("converge", 2038.0, "high", 300.0, 1)
 SHORT = Drive("short", 2038.0, "high", 45.0, 5)
 DRIVES = (CONVERGE, SHORT)
 
