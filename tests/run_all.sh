@@ -27,7 +27,9 @@ for p in qemu-system-x86 linux-image-amd64 busybox-static can-utils iproute2; do
     pkg_ok "$p" || need+=("$p")
 done
 command -v python3 >/dev/null || need+=(python3)
-[ -x "$PY" ] || python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
+# Debian's python3 needs python3-venv for `python3 -m venv` (its ensurepip is split out)
+[ -x "$PY" ] || pkg_ok python3-venv || { [ "$(command -v python3)" != /usr/bin/python3 ] \
+    && python3 -c 'import ensurepip, venv' 2>/dev/null; } || need+=(python3-venv)
 command -v systemd-analyze >/dev/null || need+=(systemd)
 if [ ${#need[@]} -gt 0 ]; then
     echo "installing: ${need[*]}"
