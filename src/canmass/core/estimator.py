@@ -23,22 +23,37 @@ Uncertainty (``mass_std_kg``). The rows come from a 1 Hz low-pass sampled at 10 
 rows are strongly correlated, and the residual is dominated by unmodelled forces (gusts, cornering,
 grade error) rather than by sensor noise. The classical TLS covariance (white rows, residual-based
 σ) is therefore several times too small. This module uses a *batch-means sandwich* (cluster-robust
-covariance with the batches as clusters, Bartlett-weighted lag terms between contiguous batches,
-i.e. Newey–West on batch scores, and the cluster-jackknife leverage correction)::
+covariance with the batches as clusters, Bartlett kernel weights in *time* between batches, i.e.
+Newey–West on batch scores, and the cluster-jackknife leverage correction)::
 
     cov = (AᵀA − C)⁻¹ · Ŝ · (AᵀA − C)⁻¹ · (K − 1)/K · (t_ν(0.977)/2)²,   ν = K − p
-    Ŝ = Σ_k ũ_k ũ_kᵀ + Σ_l (1 − l/(L+1))·Σ_k (u_k u_{k−l}ᵀ + u_{k−l} u_kᵀ)
+    Ŝ = Σ_k ũ_k ũ_kᵀ + Σ_{j<k} (1 − |t_k − t_j|/b)₊ · (u_k u_jᵀ + u_j u_kᵀ)
     u_k = Σ_{i∈k} a_i(b_i − a_iᵀx) + n_k·h,   ũ_k = (I − M_k·(AᵀA − C)⁻¹)⁻¹·u_k
 
 where ``C`` is the TLS noise correction of the normal equations, ``h = C·x/N`` the per-row share
 of it (so that Σ u_k = 0), ``M_k`` the batch's ``AᵀA``, K the (effective) number of batches,
-p = 3, L = ``COV_LAGS``. It needs no model of the correlation: correlation shorter than a batch
-(5 s ≫ the filter's ~0.3 s) is summed inside ``u_k``; the lag terms cover correlation reaching
-into the next batches. The leverage correction matters while few strongly excited batches
-dominate; the Student factor widens a std estimated from few batches so that ±2σ keeps its
-coverage. All of it is kept in bounded memory for the *current* x (``u_k`` is linear in
-``[1, x, h]``; :class:`ScoreStats`). The reported variance is the larger of this and the classical
-one. Why not a per-batch autocorrelation estimate: it needs a model of how residual and regressor
+p = 3, ``t_k`` the batch's mean row time and b = ``COV_BANDWIDTH_S``. Correlation shorter than a
+batch (5 s ≫ the filter's ~0.3 s) is summed inside ``u_k``; the kernel covers correlation reaching
+into later batches. It is weighted by *time*, not by batch index: a gust or a head-wind stretch
+does not end because the gate excluded a shift or a braking in between (the Bartlett function is
+positive definite on the real line, so Ŝ stays positive semidefinite at irregular batch times).
+The leverage correction matters while few strongly excited batches dominate; the Student factor
+widens a std estimated from few batches so that ±2σ keeps its coverage.
+
+Forces that vary more slowly than any fixed bandwidth (the along-road wind component changing
+with the heading, a long grade error) make whole stretches of the drive err the same way; a kernel
+estimate with a bandwidth near the data span is biased low (the centred scores sum to zero:
+b = 120 s / 240 s gave 86.6 % / 81.3 % coverage on the accuracy benchmark, 30 s 88.6 %). A second,
+*fixed-b* estimate therefore splits the accepted batches into G … 2G consecutive groups of equal
+batch count (G = ``GROUPS``; groups merge pairwise as the drive grows, so their length stays a
+fixed share of it) and uses the group scores as clusters with the ``t_{G'−1}`` factor — the
+batch-means estimator whose coverage holds however long the correlation, as long as it is short
+against a group. The reported covariance is the one of the two with the larger mass variance
+(never below the classical one); the load-change test uses the kernel estimate (it compares a
+30 s window with the running solution, a time scale the kernel covers). The group estimate is
+not used with forgetting < 1 (its weights would need the groups' ages). All of it is kept in
+bounded memory for the *current* x (``u_k`` is linear in ``[1, x, h]``; :class:`ScoreStats`).
+Why not a per-batch autocorrelation estimate: it needs a model of how residual and regressor
 correlations combine (the product, not either one), and 50 correlated rows estimate an
 autocorrelation poorly; batch means need neither. VALID additionally needs ``VALID_MIN_BATCHES``
 batches, because VALID is chosen when the estimated std is small, and with few batches that
@@ -113,10 +128,12 @@ RUN_REJECT_RESTART = 6
 #: Batch residual scales remembered for the running band, and the minimum before it applies.
 LOAD_HISTORY = 60
 LOAD_HISTORY_MIN = 10
-#: Two accepted batches closer than this (s) count as contiguous for the lag covariance terms.
-CONTIGUOUS_GAP_S = 10.0
-#: Bartlett lags (in batches) of the batch-means covariance.
-COV_LAGS = 2
+#: Bartlett bandwidth (s) of the batch-score covariance: batches whose mean row times are closer
+#: than this are correlated with weight 1 − Δt/bandwidth (see module doc).
+COV_BANDWIDTH_S = 30.0
+#: Minimum number of consecutive batch groups of the fixed-b group covariance (see module doc);
+#: between GROUPS and 2·GROUPS groups are kept, each holding an equal share of the batches.
+GROUPS = 8
 #: Batches kept individually for the jackknife leverage correction of the covariance.
 JACK_MAX = 100
 #: Filtered noise stds used when none are given (generic car, 1 Hz Butterworth): [A B] columns.
@@ -125,6 +142,13 @@ DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
 
 # --------------------------------------------------------------------------------------------
 # batch-means sandwich covariance
+
+
+def bartlett(dt: float, bandwidth: float) -> float:
+    """Bartlett (triangular) kernel ``max(0, 1 − |Δt|/b)``: positive definite on the real line
+    (the autocorrelation of a box), so the kernel-weighted score sum stays positive semidefinite
+    for batches at any, irregular, times."""
+    return max(0.0, 1.0 - abs(dt) / bandwidth)
 
 
 def t_factor(nu: float) -> float:
@@ -146,26 +170,31 @@ class ScoreStats:
     the cluster-jackknife leverage correction ``ũ_k = (I − M_k·(AᵀA − C)⁻¹)⁻¹·u_k`` (CR3): a few
     strongly excited batches otherwise dominate the sum and make the plain sandwich too small.
     Older batches are folded into ``Q = Σ W_k ⊗ W_k`` (leverage is negligible by then); ``L``
-    holds the lag products ``W_k ⊗ W_{k−l}`` of contiguous batches. Cost and memory do not grow
-    with the rows seen. Forgetting λ (per row) ages the linear sums by ``λ^k`` and the quadratic
-    ones by ``λ^{2k}``.
+    holds the kernel-weighted products ``k(t_k − t_j)·W_k ⊗ W_j`` of batches closer than the
+    bandwidth, ``groups`` the summed ``W`` of GROUPS … 2·GROUPS consecutive batch groups (the
+    fixed-b estimate). Cost and memory do not grow with the rows seen. Forgetting λ (per row)
+    ages the linear sums by ``λ^k`` and the quadratic ones by ``λ^{2k}``.
     """
 
     def __init__(self, n: int = N_INPUTS, forgetting: float = 1.0) -> None:
         self.n = n
         self.forgetting = float(forgetting)
         w = 2 * n + 1
-        self.lags = COV_LAGS
+        self.bandwidth_s = COV_BANDWIDTH_S
         self.Q = np.zeros((n, w, n, w))
-        self.L = np.zeros((self.lags, n, w, n, w))
+        self.L = np.zeros((n, w, n, w))  #: Σ k(Δt)·W_k ⊗ W_j over earlier batches j
         self.M = np.zeros((n, n))
         self.N = 0.0
         self.k_sum = 0.0  #: Σ ω_k (cluster age weights)
         self.k_sq = 0.0  #: Σ ω_k²
         self.clusters = 0
         self.ring: list[np.ndarray] = []  #: W of the last JACK_MAX batches
-        self.recent: list[np.ndarray] = []  #: W of the last ``lags`` contiguous batches
+        self.recent: list[np.ndarray] = []  #: W of the batches within the bandwidth
+        self.recent_t: list[float] = []  #: their mean row times
         self.last_t: float | None = None
+        self.groups: list[np.ndarray] = []  #: summed W of consecutive batch groups
+        self.group_n: list[int] = []  #: batches per group
+        self.group_size = 1  #: batches per full group (doubles as the groups merge)
 
     def add(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
         """Add one batch (cluster) of rows in time order."""
@@ -184,7 +213,7 @@ class ScoreStats:
         W[:, 0] = aw.T @ b
         W[:, 1 : n + 1] = -m_k
         W[:, n + 1 :] = float(w.sum()) * np.eye(n)
-        contiguous = self.last_t is not None and float(t[0]) - self.last_t <= CONTIGUOUS_GAP_S
+        t_c = float(np.mean(t))
         if f != 1.0:
             self.Q *= f * f
             self.L *= f * f
@@ -194,10 +223,11 @@ class ScoreStats:
             self.k_sq *= f * f
             self.ring = [w_old * f for w_old in self.ring]
             self.recent = [w_old * f for w_old in self.recent]
-        if not contiguous:
-            self.recent = []
-        for lag, w_old in enumerate(reversed(self.recent), start=1):
-            self.L[lag - 1] += np.einsum("ia,jb->iajb", W, w_old)
+        keep = [i for i, tj in enumerate(self.recent_t) if t_c - tj < self.bandwidth_s]
+        self.recent = [self.recent[i] for i in keep]
+        self.recent_t = [self.recent_t[i] for i in keep]
+        for w_old, tj in zip(self.recent, self.recent_t, strict=True):
+            self.L += bartlett(t_c - tj, self.bandwidth_s) * np.einsum("ia,jb->iajb", W, w_old)
         self.ring.append(W)
         if len(self.ring) > JACK_MAX:
             old = self.ring.pop(0)
@@ -207,14 +237,29 @@ class ScoreStats:
         self.k_sum += 1.0
         self.k_sq += 1.0
         self.clusters += 1
-        self.recent = [*self.recent, W][-self.lags :]
+        self.recent.append(W)
+        self.recent_t.append(t_c)
         self.last_t = float(t[-1])
+        if f != 1.0:
+            self.groups = [g * f for g in self.groups]
+        if self.groups and self.group_n[-1] < self.group_size:
+            self.groups[-1] = self.groups[-1] + W
+            self.group_n[-1] += 1
+        else:
+            self.groups.append(W.copy())
+            self.group_n.append(1)
+        if len(self.groups) > 2 * GROUPS:  # halve the count: merge neighbours, double the size
+            self.groups = [self.groups[i] + self.groups[i + 1] for i in range(0, 2 * GROUPS, 2)]
+            self.group_n = [self.group_n[i] + self.group_n[i + 1] for i in range(0, 2 * GROUPS, 2)]
+            self.group_size *= 2
 
     @property
     def effective_clusters(self) -> float:
         return 0.0 if self.k_sq == 0 else self.k_sum**2 / self.k_sq
 
-    def covariance(self, x: np.ndarray, correction: np.ndarray) -> np.ndarray | None:
+    def covariance(
+        self, x: np.ndarray, correction: np.ndarray, groups: bool = True
+    ) -> np.ndarray | None:
         """Sandwich covariance of ``x`` or ``None`` with too few batches (K ≤ p + 1)."""
         n = self.n
         k_eff = self.effective_clusters
@@ -234,18 +279,27 @@ class ScoreStats:
             with contextlib.suppress(np.linalg.LinAlgError):  # keep the plain scores
                 u = np.linalg.solve(lev, u[:, :, None])[:, :, 0]
             s = s + u.T @ u
-        for lag in range(self.lags):
-            s1 = np.einsum("iajb,a,b->ij", self.L[lag], xi, xi)
-            s = s + (1.0 - (lag + 1) / (self.lags + 1)) * (s1 + s1.T)
+        s1 = np.einsum("iajb,a,b->ij", self.L, xi, xi)
+        s = s + s1 + s1.T
         nu = k_eff - n
         cov = bread @ s @ bread.T * ((k_eff - 1.0) / k_eff) * t_factor(nu) ** 2
+        g = len(self.groups)
+        if groups and g >= GROUPS and self.forgetting == 1.0:
+            wg = np.array(self.groups)
+            ug = wg @ xi
+            lev = np.eye(n)[None] + wg[:, :, 1 : n + 1] @ bread
+            with contextlib.suppress(np.linalg.LinAlgError):
+                ug = np.linalg.solve(lev, ug[:, :, None])[:, :, 0]
+            cov_g = bread @ (ug.T @ ug) @ bread.T * ((g - 1.0) / g) * t_factor(g - 1.0) ** 2
+            if cov_g[MASS_INDEX, MASS_INDEX] > cov[MASS_INDEX, MASS_INDEX]:
+                cov = cov_g
         return 0.5 * (cov + cov.T)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "n": self.n,
             "forgetting": self.forgetting,
-            "lags": self.lags,
+            "bandwidth_s": self.bandwidth_s,
             "Q": self.Q.reshape(-1).tolist(),
             "L": self.L.reshape(-1).tolist(),
             "M": self.M.reshape(-1).tolist(),
@@ -255,14 +309,18 @@ class ScoreStats:
             "clusters": self.clusters,
             "ring": [w.reshape(-1).tolist() for w in self.ring],
             "recent": [w.reshape(-1).tolist() for w in self.recent],
+            "recent_t": list(self.recent_t),
+            "groups": [w.reshape(-1).tolist() for w in self.groups],
+            "group_n": list(self.group_n),
+            "group_size": self.group_size,
             "last_t": self.last_t,
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ScoreStats:
         obj = cls(int(d["n"]), float(d["forgetting"]))
-        if int(d["lags"]) != obj.lags:
-            raise ValueError(f"covariance state has {d['lags']} lags, this version uses {obj.lags}")
+        if "bandwidth_s" not in d or float(d["bandwidth_s"]) != obj.bandwidth_s:
+            raise ValueError("covariance state was made with another kernel bandwidth")
         shape = (obj.n, 2 * obj.n + 1)
         obj.Q = np.array(d["Q"], dtype=float).reshape(obj.Q.shape)
         obj.L = np.array(d["L"], dtype=float).reshape(obj.L.shape)
@@ -273,6 +331,10 @@ class ScoreStats:
         obj.clusters = int(d["clusters"])
         obj.ring = [np.array(w, dtype=float).reshape(shape) for w in d["ring"]]
         obj.recent = [np.array(w, dtype=float).reshape(shape) for w in d["recent"]]
+        obj.recent_t = [float(z) for z in d["recent_t"]]
+        obj.groups = [np.array(w, dtype=float).reshape(shape) for w in d["groups"]]
+        obj.group_n = [int(z) for z in d["group_n"]]
+        obj.group_size = int(d["group_size"])
         obj.last_t = None if d["last_t"] is None else float(d["last_t"])
         return obj
 
@@ -537,7 +599,7 @@ class MassEstimator:
             return "ok"
         g, m2, m3 = self._window_scores(x)
         dm, _ = self._offset(g, m2)
-        run_std = self.mass_std()
+        run_std = self.mass_std(groups=False)
         try:
             h2_win = float(np.linalg.inv(m3)[MASS_INDEX, MASS_INDEX])
             h2_run = float(np.linalg.inv(self.stats.M)[MASS_INDEX, MASS_INDEX])
@@ -669,14 +731,14 @@ class MassEstimator:
                 del self._sig_hist[: len(self._sig_hist) - LOAD_HISTORY]
 
     # -- output -------------------------------------------------------------------------------
-    def mass_std(self) -> float:
+    def mass_std(self, groups: bool = True) -> float:
         """Honest 1-σ mass std: the larger of batch-means sandwich and classical; inf if none."""
         sol = self._solution()
         if sol is None:
             return math.inf
         x, cov_classic, corr = sol
         var = float(cov_classic[MASS_INDEX, MASS_INDEX]) if cov_classic is not None else math.inf
-        cov = self.stats.covariance(x, corr)
+        cov = self.stats.covariance(x, corr, groups)
         if cov is None:
             return math.inf
         var = max(var, float(cov[MASS_INDEX, MASS_INDEX]))
