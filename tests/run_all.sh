@@ -114,7 +114,7 @@ fi
 say "pytest -m vcan tests/vcan (real vcan0 via tests/with_vcan.py)"
 CANMASS_VCAN_REQUIRED=1 python3 "$ROOT/tests/with_vcan.py" --timeout "$VCAN_TIMEOUT" -- \
     "$PY" -m pytest -v -m vcan tests/vcan --junitxml="$REPORTS/vcan.xml" -p no:cacheprovider \
-    -p no:hypothesispytest \
+    -p no:hypothesispytest -rP \
     --basetemp="$REPORTS/vcan-tmp"
 pytest_rc $? "vcan pytest"
 VCAN_COUNT=$(junit_count "$REPORTS/vcan.xml")
