@@ -149,7 +149,12 @@ class GateSettings:
     lat_accel_max_mps2: float = 0.6
     dilate_s: float = 2.0  #: excluded events are extended by this (filter settling)
     startup_s: float = 2.0  #: rows ignored after the start of data or a gap
-    shift_dilate_s: float = 1.0  #: extra exclusion after a gear change
+    #: extra exclusion before and after a gear change (s). 0 by default: B is formed per tick
+    #: from the reported gear's ratio and inertia before the filter, so a shift does not break
+    #: the per-tick model; an open clutch (gear 0) is excluded as its own event and every shift
+    #: still gets ``dilate_s`` after it. Raise it for a gear signal that is not in step with
+    #: the engaged ratio (e.g. a dual-clutch handover reported late).
+    shift_dilate_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ difference (a_y ≈ v·(v_r − v_l)/track) is below its limit, and when no excl
 braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
 speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
 is extended by ``dilate_s`` after it (filter settling); a gear change additionally excludes
-``shift_dilate_s`` before and after it. The start of data (or of a new segment after a gap)
+``shift_dilate_s`` before and after it (default 0: B is formed per tick from the reported gear's
+ratio and inertia before the filter, so a shift keeps the per-tick model; only a gear signal out
+of step with the engaged ratio needs more). The start of data (or of a new segment after a gap)
 excludes ``startup_s``. The look-ahead needed for the pre-shift window is handled by holding
 candidate rows until ``shift_dilate_s`` of later ticks have been seen.
 """

@@ -65,7 +65,8 @@ gate:                              # paper IV-C driving-state observer, plus cor
   lat_accel_max_mps2: 0.6
   dilate_s: 2.0
   startup_s: 2.0
-  shift_dilate_s: 1.0
+  shift_dilate_s: 0.0             # B is formed per tick: a shift keeps the model; >0 if the
+                                   # gear signal is not in step with the engaged ratio
 
 estimator:
   method: tls                      # tls | rls
