@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from canmass.config import load_config
-from canmass.core.pipeline import Pipeline, open_pipeline
+from canmass.core.pipeline import Pipeline
 from canmass.core.types import Status
 from canmass.dbc import load_dbc
+from canmass.shell.vehicle import open_pipeline
 from chain_synth import Drive, OlsStandIn, default_doc, frames, simulate, write_config
 
 

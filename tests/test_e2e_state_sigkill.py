@@ -22,8 +22,8 @@ from pathlib import Path
 import can
 import pytest
 
-from canmass.core.pipeline import open_pipeline
 from canmass.shell import state as state_io
+from canmass.shell.vehicle import open_pipeline
 
 KILLS = 20
 START_TIMEOUT_S = 60.0

@@ -216,7 +216,7 @@ def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError, load_config
     from canmass.core.decode import bind
     from canmass.core.pipeline import used_roles
-    from canmass.dbc import DbcError, load_dbc
+    from canmass.dbc import DbcError, load_config_dbc
     from canmass.shell.logs import LogError
 
     try:
@@ -226,7 +226,7 @@ def main(args: argparse.Namespace) -> int:
             print(pr, file=sys.stderr if pr.severity == "error" else sys.stdout)
         return 2
     try:
-        loaded = load_dbc(cfg.dbc)
+        loaded = load_config_dbc(cfg)
     except DbcError as e:
         print(f"{cfg.path}:dbc: {e}", file=sys.stderr)
         return 2

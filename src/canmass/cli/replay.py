@@ -81,9 +81,9 @@ class _Progress:
 
 def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError
-    from canmass.core.pipeline import open_pipeline
     from canmass.dbc import DbcError
     from canmass.shell.logs import LogError, TolerantLog
+    from canmass.shell.vehicle import open_pipeline
 
     if args.plot:
         try:

@@ -24,7 +24,7 @@ from typing import Any
 import cantools.database
 import numpy as np
 
-from canmass.config import WHEEL_ROLES, Config, ConfigError, load_config
+from canmass.config import WHEEL_ROLES, Config, ConfigError
 from canmass.core import filter as lowpass
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
@@ -541,17 +541,3 @@ class Pipeline:
         self.counters["rows_used"] = self._gstate.rows_used
         if len(t):
             self.estimator.update(t, A, B)
-
-
-def open_pipeline(
-    cfg_path: str | None, method: str | None = None, **kwargs: Any
-) -> tuple[Config, Pipeline]:
-    """Load the config (default when None) and its DBC; build the pipeline.
-
-    Raises ``ConfigError`` (config or binding problems) or ``canmass.dbc.DbcError``.
-    """
-    from canmass.dbc import load_dbc
-
-    cfg = load_config(cfg_path)
-    loaded = load_dbc(cfg.dbc)
-    return cfg, Pipeline(cfg, loaded.db, method=method, **kwargs)
