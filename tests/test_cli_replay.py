@@ -135,9 +135,10 @@ def test_console_script_has_no_traceback_on_a_binary_garbage_log(tmp_path) -> No
 
 def test_progress_bar_only_on_a_terminal(synth_log, tmp_path, monkeypatch, capsys) -> None:
     import canmass.cli.replay as replay
+    from canmass.cli.progress import Progress
 
     monkeypatch.setattr(replay, "BATCH", 2000)
-    monkeypatch.setattr(replay._Progress, "min_interval_s", 0.0)
+    monkeypatch.setattr(Progress, "min_interval_s", 0.0)
     path, _ = synth_log
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     assert main(["replay", str(path), "--jsonl", str(tmp_path / "o")]) == 0

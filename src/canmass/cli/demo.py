@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from canmass.cli.progress import Progress
 from canmass.sim import PROFILES, mass_at
 
 BATCH = 4096
@@ -52,37 +53,6 @@ def add_parser(subparsers: Any) -> None:
 def _fail(msg: str) -> int:
     print(f"canmass demo: {msg}", file=sys.stderr)
     return 2
-
-
-class Progress:
-    """A text progress bar on stderr; on a non-terminal only a line per quarter."""
-
-    def __init__(self, label: str, stream: Any = None) -> None:
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.label = label
-        self.last = -1.0
-        self.quarter = -1
-
-    def show(self, frac: float) -> None:
-        frac = min(1.0, max(0.0, frac))
-        if self.tty:
-            now = time.monotonic()
-            if now - self.last < 0.1 and frac < 1.0:
-                return
-            self.last = now
-            done = int(frac * 30)
-            self.stream.write(f"\r{self.label} [{'#' * done}{'.' * (30 - done)}] {frac:5.1%}")
-            self.stream.flush()
-        elif int(frac * 4) > self.quarter:
-            self.quarter = int(frac * 4)
-            self.stream.write(f"{self.label} {frac:4.0%}\n")
-            self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def main(args: argparse.Namespace) -> int:
@@ -143,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             pipe = Pipeline(cfg, db, method=args.estimator)
             log = TolerantLog(log_path)
-            series = replay(pipe, log, Progress("replay"))
+            series = replay(pipe, log, Progress("replay", lines=True))
         except (ConfigError, LogError) as e:
             return _fail(str(e))
     t0 = float(sim.truth["t0"])

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from canmass.cli.progress import Progress
+
 #: Frames handed to the pipeline per ``feed`` call.
 BATCH = 4096
 
@@ -43,40 +45,6 @@ def add_parser(subparsers: Any) -> None:
 def _fail(msg: str) -> int:
     print(f"canmass replay: {msg}", file=sys.stderr)
     return 2
-
-
-class _Progress:
-    """A minimal progress bar on stderr (only when it is a terminal)."""
-
-    min_interval_s = 0.2
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled
-        self.last = 0.0
-        self.shown = False
-
-    def show(self, frac: float | None, t_data: float | None) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self.last < self.min_interval_s:
-            return
-        self.last = now
-        width = 30
-        if frac is None:
-            text = f"\r[{'.' * width}] t={t_data or 0:.1f}s"
-        else:
-            done = int(frac * width)
-            bar = "#" * done + "." * (width - done)
-            text = f"\r[{bar}] {frac * 100:5.1f}%  t={t_data or 0:.1f}s"
-        sys.stderr.write(text)
-        sys.stderr.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\r" + " " * 60 + "\r")
-            sys.stderr.flush()
 
 
 def main(args: argparse.Namespace) -> int:
@@ -119,7 +87,7 @@ def main(args: argparse.Namespace) -> int:
             return _fail(f"{args.jsonl}: cannot write: {e.strerror or e}")
 
     series: list[tuple[float, float, float, str]] = []
-    progress = _Progress(not args.quiet and sys.stderr.isatty())
+    progress = Progress(enabled=not args.quiet)
     wall0 = time.perf_counter()
 
     def emit(est: Any, final: bool = False) -> None:
