@@ -6,6 +6,12 @@ and ``B`` carry the (filtered) noise stds ``noise_std`` (4 values, one per colum
 the solver adds an online equation-error estimate to ``B`` (``adapt_output``, see
 :func:`canmass.core.tls.solve_from_r`) because unmodelled forces, not sensor noise, dominate.
 
+The noise stds start as given (the config's ``noise_std`` through the filter) and are replaced by
+the ones ``noise_source`` reports (the pipeline measures the sensors online,
+:mod:`canmass.core.noise`) at the time of each batch's last row, when a column changes by more
+than ``NOISE_UPDATE_REL``; the solver's factor is rescaled exactly (:meth:`IncrementalTLS.rescale`),
+so every row keeps counting. A sensor three times noisier than configured otherwise leaves TLS
+correcting a ninth of the attenuation, which is LS's bias.
 Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E; batches are cut by row count):
 
 1. outlier treatment (eq. 16–19, robust band; :mod:`canmass.core.outliers`) with a batch fit;
@@ -71,7 +77,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -97,7 +103,9 @@ __all__ = [
 N_INPUTS = 3
 MASS_INDEX = 1
 EXACT_COLUMNS = (0,)
-STATE_VERSION = 1
+STATE_VERSION = 2
+#: Measured noise stds replace the current ones only when a column changes by more than this.
+NOISE_UPDATE_REL = 0.05
 
 #: Excitation threshold (eq. 20, scale-free): largest relative mass std a batch alone may give.
 DEFAULT_EXCITATION_MAX = 0.25
@@ -384,7 +392,11 @@ class MassEstimator:
         std = DEFAULT_NOISE_STD if noise_std is None else tuple(float(s) for s in noise_std)
         if len(std) != N_INPUTS + 1:
             raise ValueError(f"noise_std needs {N_INPUTS + 1} values, got {len(std)}")
-        self.noise_std: tuple[float, ...] = std
+        self.noise_std_config: tuple[float, ...] = std
+        self.noise_std: tuple[float, ...] = std  #: current (measured online where available)
+        #: ``f(t) -> column noise stds or None``, asked at each batch's last row time (the
+        #: pipeline's :class:`canmass.core.noise.NoiseMeter`); None: the stds stay as given.
+        self.noise_source: Callable[[float], Sequence[float] | None] | None = None
         self.mass_prior_kg = None if mass_prior_kg is None else float(mass_prior_kg)
         self.rows_hz = float(rows_hz)
         self.batch_rows = max(N_INPUTS + 2, round(settings.batch_s * self.rows_hz))
@@ -407,6 +419,7 @@ class MassEstimator:
             "batches_outliers": 0,
             "batches_no_excitation": 0,
             "load_changes": 0,
+            "noise_updates": 0,
         }
         self._sig_hist: list[float] = []
         self._window: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (t, A, B) per batch
@@ -488,12 +501,40 @@ class MassEstimator:
         while self._buf_t.size >= self._need:
             self._try_batch()
 
+    def set_noise_std(self, noise_std: Sequence[float]) -> bool:
+        """Use new column noise stds from now on (the solver keeps its rows, rescaled exactly).
+
+        Changes below ``NOISE_UPDATE_REL`` in every column are ignored (no churn); returns
+        whether the stds changed. ``ValueError`` for a wrong length or an invalid std.
+        """
+        std = tuple(float(s) for s in noise_std)
+        if len(std) != N_INPUTS + 1:
+            raise ValueError(f"noise_std needs {N_INPUTS + 1} values, got {len(std)}")
+        if not all(math.isfinite(s) and s >= 0 for s in std):
+            raise ValueError(f"noise_std must be finite and >= 0, got {std}")
+        rel = max(
+            (abs(n / o - 1.0) for n, o in zip(std, self.noise_std, strict=True) if o > 0),
+            default=0.0,
+        )
+        if rel < NOISE_UPDATE_REL:
+            return False
+        if isinstance(self.solver, IncrementalTLS):
+            self.solver.rescale(std)
+        self.noise_std = std
+        self.counters["noise_updates"] += 1
+        return True
+
     def _try_batch(self) -> None:
         """Outlier treatment + excitation test on the first ``_need`` buffered rows; accept them
         or buffer more. Batches are cut by row count only, so the result does not depend on how
-        the rows are split across :meth:`update` calls."""
+        the rows are split across :meth:`update` calls; the noise stds are asked for at the time
+        of the batch's last row, which is just as independent of the splitting."""
         n = self._need
         a, b, t = self._buf_a[:n], self._buf_b[:n], self._buf_t[:n]
+        if self.noise_source is not None:
+            std = self.noise_source(float(t[-1]))
+            if std is not None:
+                self.set_noise_std(std)
         self.counters["batches_tried"] += 1
         reason = None
         try:
@@ -802,6 +843,7 @@ class MassEstimator:
             "type": "MassEstimator",
             "version": STATE_VERSION,
             "method": self.method,
+            "noise_std_config": list(self.noise_std_config),
             "noise_std": list(self.noise_std),
             "forgetting": self.settings.forgetting,
             "batch_rows": self.batch_rows,
@@ -852,8 +894,11 @@ class MassEstimator:
         if d.get("method") != cls.method:
             raise ValueError(f"estimator state is for method {d.get('method')!r}, not {cls.method}")
         try:
-            if [float(v) for v in d["noise_std"]] != list(obj.noise_std):
+            if [float(v) for v in d["noise_std_config"]] != list(obj.noise_std_config):
                 raise ValueError("estimator state was made with other noise_std")
+            obj.noise_std = tuple(float(v) for v in d["noise_std"])
+            if len(obj.noise_std) != N_INPUTS + 1:
+                raise ValueError("estimator state has a bad noise_std")
             if float(d["forgetting"]) != float(settings.forgetting):
                 raise ValueError("estimator state was made with another forgetting factor")
             if int(d["batch_rows"]) != obj.batch_rows:

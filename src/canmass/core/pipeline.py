@@ -29,6 +29,7 @@ from canmass.core import filter as lowpass
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
+from canmass.core.noise import NoiseMeter
 from canmass.core.regress import Regressor, RegressState, rotating_mass
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
@@ -75,19 +76,39 @@ def used_roles(cfg: Config) -> list[str]:
     return sorted(r for r in roles if cfg.has(r))
 
 
-def column_noise_std(cfg: Config, sos: np.ndarray) -> list[float]:
+#: Roles whose raw noise std is measured online (:mod:`canmass.core.noise`) and replaces the
+#: config's ``noise_std`` in the TLS column scaling once enough samples are in.
+MEASURED_NOISE_ROLES = (
+    "acceleration",
+    "vehicle_speed",
+    "clutch_torque",
+    "engine_torque",
+    "engine_speed",
+    "motor_torque",
+)
+
+
+def column_noise_std(
+    cfg: Config, sos: np.ndarray, raw: dict[str, float] | None = None
+) -> list[float]:
     """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact).
 
-    Raw stds (``cfg.noise(role)``) are propagated through the force model at a nominal operating
-    point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear) and scaled by the filter's noise gain
-    √Σh²; the a_x in ``m_rot·a_x`` is a difference quotient of v, with its own gain.
+    Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
+    force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
+    and scaled by the filter's noise gain √Σh²; the a_x in ``m_rot·a_x`` is a difference
+    quotient of v, with its own gain.
     """
     veh = cfg.vehicle
     gain = lowpass.noise_gain(sos)
     dgain = lowpass.derivative_noise_gain(sos, cfg.rate_hz)
     rho = cfg.environment.air_pressure_pa / (287.1 * cfg.environment.air_temperature_k)
-    s_v = cfg.noise("vehicle_speed")
-    s_acc = cfg.noise("acceleration") * gain
+    given = raw or {}
+
+    def noise(role: str) -> float:
+        return given.get(role, cfg.noise(role))
+
+    s_v = noise("vehicle_speed")
+    s_acc = noise("acceleration") * gain
     s_drag = rho * veh.frontal_area_m2 * V_NOMINAL_MPS * s_v * gain  # d(ρ/2 A v²)/dv · σ_v
     if veh.gear_inertia_kgm2:
         inertia = float(np.median(veh.gear_inertia_kgm2))
@@ -97,19 +118,19 @@ def column_noise_std(cfg: Config, sos: np.ndarray) -> list[float]:
     eta = veh.drivetrain_efficiency
     if cfg.force_model == "clutch_torque":
         ratio = float(np.median(veh.gear_ratios)) if veh.gear_ratios else 1.0
-        s_f = cfg.noise("clutch_torque") * ratio * veh.final_drive_ratio * eta / veh.wheel_radius_m
+        s_f = noise("clutch_torque") * ratio * veh.final_drive_ratio * eta / veh.wheel_radius_m
     elif cfg.force_model == "engine_power":
         s_f = (
             math.hypot(
-                OMEGA_NOMINAL_RAD_S * cfg.noise("engine_torque"),
-                TORQUE_NOMINAL_NM * cfg.noise("engine_speed"),
+                OMEGA_NOMINAL_RAD_S * noise("engine_torque"),
+                TORQUE_NOMINAL_NM * noise("engine_speed"),
             )
             * eta
             / V_NOMINAL_MPS
         )
     else:
         ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
-        s_f = cfg.noise("motor_torque") * ratio * eta / veh.wheel_radius_m
+        s_f = noise("motor_torque") * ratio * eta / veh.wheel_radius_m
     s_b = math.hypot(s_f * gain, m_rot * s_v * dgain)
     return [0.0, float(s_acc), float(s_drag), float(s_b)]
 
@@ -165,6 +186,16 @@ class Pipeline:
 
         self.sos = lowpass.design(cfg.filter, self.rate)
         self.noise_std = column_noise_std(cfg, self.sos)
+        # online noise measurement: (slot id, value column) -> meter index, per measured role
+        self._noise_roles = [r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col]
+        self.noise = NoiseMeter([cfg.noise(r) for r in self._noise_roles])
+        self._noise_taps: dict[int, list[tuple[int, int]]] = {}
+        for jm, role in enumerate(self._noise_roles):
+            col = self._col[(role, 0)]
+            for fid, sl in self._slots.items():
+                members = [c for c in sl.cols if c >= 0]
+                if col in members:
+                    self._noise_taps.setdefault(fid, []).append((members.index(col), jm))
         self._regress = Regressor(cfg)
         self._rstate = RegressState()
         self._fstate = lowpass.FilterState(self.sos, 9)
@@ -187,6 +218,7 @@ class Pipeline:
 
             estimator = make_estimator(cfg, self.noise_std, self.method)
         self.estimator = estimator
+        self._attach_noise()
 
         self.counters: dict[str, int] = {
             "frames": 0,
@@ -339,6 +371,25 @@ class Pipeline:
             mass_prior_kg=veh.mass_prior_kg,
             rows_hz=self.cfg.rows_hz,
         )
+        self._attach_noise()
+
+    def _attach_noise(self) -> None:
+        if hasattr(self.estimator, "noise_source"):
+            self.estimator.noise_source = self.measured_noise_std
+
+    def measured_noise_std(self, t: float) -> list[float] | None:
+        """Column noise stds with the raw stds measured up to data time ``t`` (None: none yet)."""
+        self.noise.advance(t)
+        raw = {}
+        for jm, role in enumerate(self._noise_roles):
+            s = self.noise.std(jm)
+            if s is not None:
+                raw[role] = s
+        return column_noise_std(self.cfg, self.sos, raw) if raw else None
+
+    def measured_raw_noise(self) -> dict[str, float | None]:
+        """The raw noise std measured so far per measured role (None: not enough samples)."""
+        return {role: self.noise.std(jm) for jm, role in enumerate(self._noise_roles)}
 
     def message_stats(self) -> dict[str, dict[str, float]]:
         """Per configured message: frames seen, short/out-of-range/failed counts, rate (Hz)."""
@@ -408,6 +459,7 @@ class Pipeline:
         k0 = self._tick_ceil(ts)
         self._k_next = k0
         self._align.reset()
+        self.noise.break_chain()
         self._rstate.reset()
         self._fstate.reset()
         self._ring.clear()
@@ -469,6 +521,8 @@ class Pipeline:
             if not ok.all():
                 vals = np.where(ok, vals, np.nan)
             add_group_samples(self._align, slot.group, blk.ts, vals)
+            for c_val, jm in self._noise_taps.get(slot.plan.frame_id, ()):
+                self.noise.add(jm, blk.ts, vals[:, c_val])
         self._pending = 0
 
     def _advance(self, k_end: int) -> None:

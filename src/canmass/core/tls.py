@@ -422,6 +422,7 @@ class IncrementalTLS:
         if not 0.0 < float(forgetting) <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.adapt_output = bool(adapt_output)
+        self._exact_arg = tuple(int(j) for j in exact_columns)
         self.cols = TlsColumns.make(int(n_inputs), noise_std, exact_columns)
         self.n_inputs = int(n_inputs)
         self.forgetting = float(forgetting)
@@ -453,6 +454,22 @@ class IncrementalTLS:
             self.weight += k
         self.R = _qr_r(np.vstack([old, z]), self.n_inputs + 1)
         self.n_rows += k
+        self._cache = None
+        self._cache_err = None
+        self._x = None
+
+    def rescale(self, noise_std: Sequence[float]) -> None:
+        """Change the columns' noise stds, keeping every row seen: ``R ← R·diag(σ_old/σ_new)``.
+
+        Exact, because scaling the columns of ``Z_s = Q·R`` scales the columns of ``R`` and keeps
+        it triangular. The set of exact columns must stay the same (``ValueError`` otherwise).
+        """
+        new = TlsColumns.make(self.n_inputs, noise_std, self._exact_arg)
+        if new.exact != self.cols.exact:
+            raise ValueError("rescale may not change which columns are exact")
+        perm = self.cols.perm
+        self.R = self.R * (self.cols.scale[perm] / new.scale[perm])[None, :]
+        self.cols = new
         self._cache = None
         self._cache_err = None
         self._x = None

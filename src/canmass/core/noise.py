@@ -1,0 +1,132 @@
+"""Noise stage: the sensors' white-noise std measured online from their own samples.
+
+Noise-scaled TLS (eq. 1–4) needs each noisy column's noise std. The config's ``noise_std`` is a
+guess (a data sheet, or the bundled default); when the sensor is noisier than that, TLS corrects
+too little of the errors-in-variables attenuation and the mass comes out low (at 3× the configured
+accelerometer noise, −0.4 % on the low-dynamics drives of the accuracy benchmark). The meter
+estimates the raw std from *second differences of consecutive samples* of one signal::
+
+    d_k = (x_k − 2·x_{k−1} + x_{k−2}) / √6,   σ̂ = 1.4826 · median |d_k|
+
+For white noise ``d`` has the noise's variance; a driving signal sampled at 50–100 Hz changes so
+little over three samples that its own share is negligible (accelerations, shifts and stops
+included: the median ignores the few triples at a corner). The samples are the decoded frames of
+the signal's own message, not the 100 Hz grid (a zero-order hold would repeat values).
+
+The median comes from a histogram of ``|d|`` on log-spaced bins around the configured std (2 %
+wide), so the memory is bounded and the result does not depend on how frames are batched: samples
+enter the histogram only when :meth:`NoiseMeter.advance` passes their timestamp, and the estimator
+asks at the time of its batch's last row. A signal whose median falls below the lowest bin
+(quantised and nearly constant) reports ``None``: the config's value stands.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+#: 1 / Φ⁻¹(0.75): median |N(0, σ²)| = σ / MAD_TO_SIGMA.
+MAD_TO_SIGMA = 1.482602218505602
+#: Histogram range around the nominal std (decades below, above) and bins per decade.
+DECADES = (3, 3)
+BINS_PER_DECADE = 115  # 2 % per bin
+#: A std is reported only after this many second differences.
+MIN_SAMPLES = 2000
+
+
+def second_differences(prev: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled second differences ``d_k`` of ``x`` continuing ``prev`` (the last ≤ 2 samples).
+
+    Returns ``(d, new_prev)``; ``d[i]`` belongs to ``x[i]`` (NaN for the first two samples of a
+    chain and where all three samples are equal: a held or standing-still value carries no
+    information about the noise). Pure: the caller keeps ``new_prev``.
+    """
+    full = np.concatenate([prev[-2:], x])
+    n_prev = len(full) - len(x)
+    out = np.full(len(x), np.nan)
+    if len(full) >= 3:
+        d = (full[2:] - 2.0 * full[1:-1] + full[:-2]) / math.sqrt(6.0)  # d[m] ↔ full[m + 2]
+        d[(full[2:] == full[1:-1]) & (full[1:-1] == full[:-2])] = np.nan
+        out[max(0, 2 - n_prev) :] = d[max(0, n_prev - 2) :]
+    return out, full[-2:]
+
+
+class NoiseMeter:
+    """Online robust white-noise std of a few signals (see module doc); state is plain arrays."""
+
+    def __init__(self, nominal: Sequence[float], min_samples: int = MIN_SAMPLES) -> None:
+        self.nominal = np.array([float(s) for s in nominal])
+        if not np.all(np.isfinite(self.nominal) & (self.nominal > 0)):
+            raise ValueError(f"nominal noise stds must be > 0, got {list(nominal)}")
+        self.min_samples = int(min_samples)
+        lo, hi = DECADES
+        self._exp = np.linspace(-lo, hi, (lo + hi) * BINS_PER_DECADE + 1)  # bin edges, log10
+        n = len(self.nominal)
+        self.counts = np.zeros((n, len(self._exp) + 1), np.int64)  # [below, bins..., above]
+        self._prev = [np.empty(0) for _ in range(n)]
+        self._pend: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
+
+    def add(self, j: int, ts: np.ndarray, x: np.ndarray) -> None:
+        """New samples (time order) of signal ``j``; NaN (not decoded) breaks the chain."""
+        if len(x) == 0:
+            return
+        x = np.asarray(x, dtype=float)
+        bad = ~np.isfinite(x)
+        if bad.any():  # split at each NaN: no difference across it
+            start = 0
+            for i in np.flatnonzero(bad):
+                self.add(j, ts[start:i], x[start:i])
+                self._prev[j] = np.empty(0)
+                start = i + 1
+            self.add(j, ts[start:], x[start:])
+            return
+        d, self._prev[j] = second_differences(self._prev[j], x)
+        ok = np.isfinite(d)
+        if ok.any():
+            self._pend[j].append((np.asarray(ts, dtype=float)[ok], np.abs(d[ok])))
+
+    def break_chain(self) -> None:
+        """A gap in the data: the next samples start new chains (pending ones still count)."""
+        self._prev = [np.empty(0) for _ in self._prev]
+
+    def advance(self, t: float) -> None:
+        """Count every pending difference with timestamp ``<= t`` into the histograms."""
+        for j, pend in enumerate(self._pend):
+            keep: list[tuple[np.ndarray, np.ndarray]] = []
+            for ts, ad in pend:
+                now = ts <= t
+                if now.all():
+                    self._count(j, ad)
+                elif now.any():
+                    self._count(j, ad[now])
+                    keep.append((ts[~now], ad[~now]))
+                else:
+                    keep.append((ts, ad))
+            self._pend[j] = keep
+
+    def _count(self, j: int, ad: np.ndarray) -> None:
+        with np.errstate(divide="ignore"):
+            e = np.log10(ad / self.nominal[j])
+        idx = np.searchsorted(self._exp, e, side="right")  # 0: below the range
+        self.counts[j] += np.bincount(idx, minlength=self.counts.shape[1])
+
+    def samples(self, j: int) -> int:
+        return int(self.counts[j].sum())
+
+    def std(self, j: int) -> float | None:
+        """The robust std of signal ``j``, or None (too few samples, or below the range)."""
+        c = self.counts[j]
+        n = int(c.sum())
+        if n < self.min_samples:
+            return None
+        cum = np.cumsum(c)
+        half = 0.5 * n
+        i = int(np.searchsorted(cum, half, side="left"))
+        if i == 0 or i >= len(self._exp):  # median below / above the histogram's range
+            return None
+        below = cum[i - 1]
+        frac = (half - below) / c[i] if c[i] else 0.5
+        e = self._exp[i - 1] + frac * (self._exp[i] - self._exp[i - 1])
+        return float(MAD_TO_SIGMA * self.nominal[j] * 10.0**e)

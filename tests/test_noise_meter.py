@@ -1,0 +1,141 @@
+"""The online noise meter (core/noise.py), the exact TLS rescale, and their use in the chain."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from canmass.core.noise import NoiseMeter, second_differences
+from canmass.core.tls import IncrementalTLS, tls_solve
+
+
+def test_second_differences_continue_across_blocks() -> None:
+    x = np.arange(12.0) ** 2  # second difference 2 everywhere
+    whole, _ = second_differences(np.empty(0), x)
+    parts, prev = [], np.empty(0)
+    for a, b in ((0, 1), (1, 4), (4, 5), (5, 12)):
+        d, prev = second_differences(prev, x[a:b])
+        parts.append(d)
+    split = np.concatenate(parts)
+    np.testing.assert_array_equal(np.isnan(whole), np.isnan(split))
+    np.testing.assert_allclose(whole[2:], 2 / np.sqrt(6))
+    np.testing.assert_allclose(split[2:], whole[2:])
+
+
+def test_held_values_carry_no_noise_information() -> None:
+    d, _ = second_differences(np.empty(0), np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]))
+    assert np.isnan(d[2]) and np.isnan(d[3]) and np.isnan(d[6])
+    assert np.isfinite(d[4]) and np.isfinite(d[5])
+
+
+@pytest.mark.parametrize("sigma", [0.02, 0.05, 0.15])
+def test_meter_recovers_white_noise_under_a_driving_signal(sigma: float) -> None:
+    rng = np.random.default_rng(7)
+    t = np.arange(0, 120, 0.01)
+    # accelerations of ±2 m/s² with 3 s periods and a step (a shift) every 7 s
+    signal = 2.0 * np.sin(2 * np.pi * t / 3.0) + 1.5 * (np.floor(t / 7.0) % 2)
+    x = signal + sigma * rng.standard_normal(len(t))
+    meter = NoiseMeter([0.05])  # the configured guess may be off by 3x
+    for i in range(0, len(t), 997):  # odd block sizes
+        meter.add(0, t[i : i + 997], x[i : i + 997])
+    meter.advance(t[-1])
+    assert meter.std(0) == pytest.approx(sigma, rel=0.06)
+
+
+def test_meter_counts_only_samples_up_to_the_asked_time() -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 100, 0.01)
+    x = np.where(t < 30, 0.05, 0.5) * rng.standard_normal(len(t))
+    meter = NoiseMeter([0.05])
+    meter.add(0, t, x)  # decoded ahead of time
+    assert meter.std(0) is None  # nothing counted before advance
+    meter.advance(29.99)
+    assert meter.std(0) == pytest.approx(0.05, rel=0.08)
+    meter.advance(100.0)
+    assert meter.std(0) > 0.2  # 70 % of the samples now at 0.5: the median moved up
+
+
+def test_meter_reports_none_with_too_few_or_quantised_samples() -> None:
+    meter = NoiseMeter([0.05], min_samples=100)
+    meter.add(0, np.arange(50) * 0.01, np.random.default_rng(0).standard_normal(50))
+    meter.advance(1.0)
+    assert meter.std(0) is None  # 48 differences < 100
+    q = NoiseMeter([0.05], min_samples=100)
+    ramp = np.round(np.linspace(0, 3, 5000), 0)  # steps of 1 on a slow ramp
+    q.add(0, np.arange(5000) * 0.01, ramp)
+    q.advance(100.0)
+    assert q.std(0) is None  # almost all triples held: nothing to measure
+
+
+def test_nan_breaks_the_chain() -> None:
+    meter = NoiseMeter([1.0], min_samples=1)
+    meter.add(0, np.arange(7.0), np.array([0.0, 1.0, 4.0, np.nan, 100.0, -50.0, 7.0]))
+    meter.advance(10.0)
+    assert meter.samples(0) == 2  # (0,1,4) and (100,-50,7); none across the NaN
+
+
+def test_rescale_equals_a_fresh_solve_with_the_new_stds() -> None:
+    rng = np.random.default_rng(3)
+    n = 400
+    a = np.column_stack([np.full(n, 9.81), rng.normal(0, 1, n), rng.uniform(50, 400, n)])
+    x_true = np.array([25.0, 2000.0, 0.3])
+    b = a @ x_true
+    a_obs = a + np.column_stack([np.zeros(n), rng.normal(0, 0.05, n), rng.normal(0, 2, n)])
+    b_obs = b + rng.normal(0, 30, n)
+    old, new = (0.0, 0.01, 1.0, 10.0), (0.0, 0.05, 2.0, 30.0)
+    inc = IncrementalTLS(3, old, (0,))
+    inc.update(a_obs[:250], b_obs[:250])
+    inc.rescale(new)
+    inc.update(a_obs[250:], b_obs[250:])
+    ref = tls_solve(a_obs, b_obs, new, (0,)).x
+    np.testing.assert_allclose(inc.solution, ref, rtol=1e-9)
+    with pytest.raises(ValueError):
+        inc.rescale((0.0, 0.0, 2.0, 30.0))  # would make column 1 exact
+
+
+def test_pipeline_measures_the_simulated_sensor_noise(tmp_path) -> None:
+    """A drive simulated at 3x the configured noise: the chain measures ~3x and TLS uses it."""
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config()
+    db = load_dbc(cfg.dbc).db
+    sim = simulate(cfg, mass_kg=2038, profile="low", duration_s=60, seed=2, noise_scale=3.0, db=db)
+    pipe = Pipeline(cfg, db)
+    pipe.feed(list(sim.frames))
+    pipe.finish()
+    raw = pipe.measured_raw_noise()
+    assert raw["acceleration"] == pytest.approx(3 * cfg.noise("acceleration"), rel=0.1)
+    assert raw["vehicle_speed"] == pytest.approx(3 * cfg.noise("vehicle_speed"), rel=0.1)
+    assert raw["clutch_torque"] == pytest.approx(3 * cfg.noise("clutch_torque"), rel=0.1)
+    used = pipe.estimator.noise_std
+    assert used[1] == pytest.approx(3 * pipe.noise_std[1], rel=0.1)
+    assert pipe.estimator.counters["noise_updates"] >= 1
+
+
+def test_measured_noise_survives_a_restart() -> None:
+    """The saved state keeps the stds its factor is scaled with; a restart continues with them."""
+    import json
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config()
+    db = load_dbc(cfg.dbc).db
+    sim = simulate(cfg, mass_kg=2340, profile="high", duration_s=90, seed=5, noise_scale=3.0, db=db)
+    frames = list(sim.frames)
+    half = len(frames) // 2
+    a = Pipeline(cfg, db)
+    a.feed(frames[:half])
+    state = json.loads(json.dumps(a.state_dict()))
+    b = Pipeline(cfg, db)
+    b.load_state(state)
+    assert b.estimator.noise_std == a.estimator.noise_std != tuple(b.noise_std)
+    assert b.estimator.solution == pytest.approx(a.estimator.solution, rel=1e-12)
+    other = dict(state, estimator=dict(state["estimator"], noise_std_config=[0, 1, 1, 1]))
+    with pytest.raises(ValueError, match="noise_std"):
+        Pipeline(cfg, db).load_state(other)
