@@ -147,7 +147,8 @@ class GateSettings:
     a_min_mps2: float = 0.05
     slip_max: float = 0.05
     lat_accel_max_mps2: float = 0.6
-    dilate_s: float = 2.0  #: excluded events are extended by this (filter settling)
+    #: excluded events are extended by this: the default filter's settling time to 1 % of a step
+    dilate_s: float = 1.5
     startup_s: float = 2.0  #: rows ignored after the start of data or a gap
     #: extra exclusion before and after a gear change (s). 0 by default: B is formed per tick
     #: from the reported gear's ratio and inertia before the filter, so a shift does not break

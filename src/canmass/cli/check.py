@@ -83,11 +83,12 @@ def vehicle_problems(cfg: Any) -> list[Any]:
             f"the order-{cfg.filter.order} Butterworth at {cfg.filter.cutoff_hz:g} Hz attenuates "
             f"only {att:.0f} dB at {cfg.filter.stopband_hz:g} Hz",
         )
-    if cfg.gate.dilate_s < 1.0 / cfg.filter.cutoff_hz:
+    settle = lowpass.settling_time(sos, cfg.rate_hz)
+    if cfg.gate.dilate_s < settle - 1e-9:
         warn(
             "gate.dilate_s",
-            f"{cfg.gate.dilate_s:g} s is shorter than the filter's settling "
-            f"(~{1 / cfg.filter.cutoff_hz:g} s)",
+            f"{cfg.gate.dilate_s:g} s is shorter than the filter's settling to 1 % of a step "
+            f"({settle:g} s): excluded events leak into the rows after them",
         )
     return out
 

@@ -40,6 +40,16 @@ def derivative_noise_gain(sos: np.ndarray, rate_hz: float) -> float:
     return float(np.sqrt(np.sum(d * d)))
 
 
+def settling_time(sos: np.ndarray, rate_hz: float, tol: float = 0.01) -> float:
+    """Time (s) after the end of a step until the filter's output stays within ``tol`` of the
+    step: how long an excluded event (a brake application, an open clutch) keeps leaking into
+    the filtered rows. 1.5 s for the default 3rd-order Butterworth at 1 Hz (100 Hz)."""
+    h = impulse_response(sos, max(4096, int(rate_hz * 60)))
+    tail = 1.0 - np.cumsum(h)  # the output after a long step ends: the step response's lack
+    out = np.flatnonzero(np.abs(tail) > tol)
+    return float((out[-1] + 1) / rate_hz) if len(out) else 0.0
+
+
 def attenuation_db(sos: np.ndarray, f_hz: float, rate_hz: float) -> float:
     """Attenuation (positive dB) at ``f_hz``."""
     _, h = signal.sosfreqz(sos, worN=[f_hz], fs=rate_hz)

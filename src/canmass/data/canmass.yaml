@@ -63,7 +63,7 @@ gate:                              # paper IV-C driving-state observer, plus cor
   a_min_mps2: 0.05
   slip_max: 0.05
   lat_accel_max_mps2: 0.6
-  dilate_s: 2.0
+  dilate_s: 1.5                    # >= the filter's settling to 1 % of a step (canmass check)
   startup_s: 2.0
   shift_dilate_s: 0.0             # B is formed per tick: a shift keeps the model; >0 if the
                                    # gear signal is not in step with the engaged ratio
