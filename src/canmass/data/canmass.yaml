@@ -47,7 +47,9 @@ timeouts_s:
   ambient_temperature: 5.0
   ambient_pressure: 5.0
 
-noise_std:                         # raw 1-sigma sensor noise, SI units
+noise_std:                         # raw 1-sigma sensor noise, SI units: starting values; the
+                                   # accelerometer, speed and torque noise is measured online
+                                   # (2000 samples on) and replaces them in the TLS scaling
   clutch_torque: 5.0               # N m
   vehicle_speed: 0.05              # m/s
   acceleration: 0.05               # m/s^2
