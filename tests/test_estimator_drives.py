@@ -25,12 +25,17 @@ def _est() -> MassEstimator:
     )
 
 
-def _run(seed: int, **kw):
+def _run(seed: int, stop_at_s: float | None = None, **kw):
+    """``stop_at_s``: tell the estimator the vehicle stood still then (as the pipeline's gate
+    does); a load can only change at a standstill, so the window test is armed after it."""
     rows = drive(seed, **kw)
     est = _est()
     out = []
     for i in range(0, len(rows.t), 10):
         j = min(i + 10, len(rows.t))
+        if stop_at_s is not None and rows.t[j - 1] >= stop_at_s:
+            est.note_stop(stop_at_s)  # before the first rows after it, as the pipeline does
+            stop_at_s = None
         est.update(rows.t[i:j], rows.A[i:j], rows.B[i:j])
         out.append((est.estimate(rows.t[j - 1]), float(rows.mass[j - 1]), j))
     return rows, est, out
@@ -79,6 +84,7 @@ def test_load_step_is_detected_and_tracked(seed: int) -> None:
     default disturbances of :func:`drive` 7 of 12.)"""
     rows, est, out = _run(
         seed,
+        stop_at_s=300.0,
         duration_s=800.0,
         step_at_s=300.0,
         step_kg=300.0,
@@ -92,6 +98,49 @@ def test_load_step_is_detected_and_tracked(seed: int) -> None:
     e, truth, _ = next((e, m, j) for e, m, j in out if j >= first_after + 3000)
     assert truth == 2300.0
     assert abs(e.mass_kg / 2300.0 - 1) <= 0.01, e
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_load_step_without_a_standstill_still_gets_through(seed: int) -> None:
+    """The same +300 kg step with no standstill reported (a stop the gate missed): the disarmed
+    window test needs LOAD_PERSIST_MOVING consecutive candidates instead of LOAD_PERSIST, but
+    the change is still confirmed, and the estimate is within 1 % of the new mass 3 000 rows
+    after the step."""
+    rows, est, out = _run(
+        seed,
+        duration_s=800.0,
+        step_at_s=300.0,
+        step_kg=300.0,
+        accel_std=0.5,
+        gust_std_mps=1.0,
+        corner_rate_per_min=0.0,
+    )
+    first_after = int(np.searchsorted(rows.t, 300.0))
+    assert est.counters["load_changes"] == 1
+    assert any(e.status is Status.LOAD_CHANGE for e, _, j in out if j > first_after)
+    e, truth, _ = next((e, m, j) for e, m, j in out if j >= first_after + 3000)
+    assert abs(e.mass_kg / truth - 1) <= 0.01, e
+
+
+def test_window_test_is_armed_only_after_a_standstill() -> None:
+    """Unit check of the arming: the counter is full at the start, runs down per accepted batch,
+    and a standstill re-arms it at the first batch ending after it."""
+    from canmass.core.estimator import LOAD_ARM_BATCHES
+
+    rows = drive(3, duration_s=400.0)
+    est = _est()
+    n = est.batch_rows
+    k = 0
+    while est.counters["batches_accepted"] < LOAD_ARM_BATCHES + 10 and k + n <= len(rows.t):
+        est.update(rows.t[k : k + n], rows.A[k : k + n], rows.B[k : k + n])
+        k += n
+    assert est._armed == 0
+    est.note_stop(float(rows.t[k - 1]) + 0.05)
+    accepted = est.counters["batches_accepted"]
+    while est.counters["batches_accepted"] == accepted:
+        est.update(rows.t[k : k + n], rows.A[k : k + n], rows.B[k : k + n])
+        k += n
+    assert est._armed == LOAD_ARM_BATCHES - 1  # armed by the first batch after it, counted
 
 
 def test_no_false_load_change_on_constant_mass() -> None:

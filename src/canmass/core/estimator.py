@@ -19,7 +19,8 @@ Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E; batches are cu
    threshold ``excitation_max``, default ``DEFAULT_EXCITATION_MAX``); a batch that fails is kept
    and more rows are buffered (the paper's "more data is buffered"), up to
    ``MAX_BUFFER_BATCHES`` batches, after which the oldest rows slide out;
-3. load-change test on the last ``LOAD_WINDOW`` batches (:meth:`MassEstimator._load_test`);
+3. load-change test on the last ``LOAD_WINDOW`` batches (:meth:`MassEstimator._load_test`),
+   armed only after a standstill (:meth:`MassEstimator.note_stop`, ``LOAD_ARM_BATCHES``);
 4. a second, *running* band against the converged solution (:meth:`MassEstimator._feed_banded`);
 5. the incremental update (eq. 5–10) of the solver. Each row enters the solver at most once, so
    the running solution equals batch TLS on all accepted rows (the paper's overlapping sliding
@@ -131,8 +132,18 @@ LOAD_TRIM = 2
 LOAD_Z_TRIM = 3.0
 #: Running band (second outlier stage) half-width in robust sigmas of the running residual.
 RUN_BAND_SIGMA = 3.0
-#: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE).
+#: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE);
+#: without a standstill since the last restart ``RUN_REJECT_RESTART_MOVING`` are needed.
 RUN_REJECT_RESTART = 6
+RUN_REJECT_RESTART_MOVING = 24
+#: A load can only change while the vehicle stands (doors, tailgate, hitch): the window test
+#: is armed for this many accepted batches after a standstill (:meth:`MassEstimator.note_stop`),
+#: after a restore and at the start; while driving, a stretch of wind or a long curve shows as
+#: a 3 % offset of a 30 s window often enough to cost a false restart on low-dynamics drives.
+#: Disarmed, a change (a stop the gate missed) needs ``LOAD_PERSIST_MOVING`` consecutive
+#: candidate batches instead of ``LOAD_PERSIST``.
+LOAD_ARM_BATCHES = 24
+LOAD_PERSIST_MOVING = 9
 #: Batch residual scales remembered for the running band, and the minimum before it applies.
 LOAD_HISTORY = 60
 LOAD_HISTORY_MIN = 10
@@ -425,6 +436,8 @@ class MassEstimator:
         self._window: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (t, A, B) per batch
         self._alarm = 0
         self._alarm_sign = 0.0
+        self._armed = LOAD_ARM_BATCHES  # the start counts as a standstill
+        self._stop_t = -math.inf  #: data time of the latest standstill not yet seen by a batch
         self._load_change = False
         self._valid = False
         self._restart()
@@ -501,6 +514,11 @@ class MassEstimator:
         while self._buf_t.size >= self._need:
             self._try_batch()
 
+    def note_stop(self, t: float) -> None:
+        """The vehicle stood still at data time ``t`` (or the data had a gap): the next batch
+        whose last row is later arms the load-change test for ``LOAD_ARM_BATCHES`` batches."""
+        self._stop_t = max(self._stop_t, float(t))
+
     def set_noise_std(self, noise_std: Sequence[float]) -> bool:
         """Use new column noise stds from now on (the solver keeps its rows, rescaled exactly).
 
@@ -535,6 +553,9 @@ class MassEstimator:
             std = self.noise_source(float(t[-1]))
             if std is not None:
                 self.set_noise_std(std)
+        if self._stop_t > -math.inf and t[-1] > self._stop_t:
+            self._armed = LOAD_ARM_BATCHES
+            self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
         reason = None
         try:
@@ -682,7 +703,7 @@ class MassEstimator:
         sign = math.copysign(1.0, dm)
         self._alarm = self._alarm + 1 if sign == self._alarm_sign else 1
         self._alarm_sign = sign
-        if self._alarm < LOAD_PERSIST:
+        if self._alarm < (LOAD_PERSIST if self._armed > 0 else LOAD_PERSIST_MOVING):
             return "hold"
         self._restart_from_window(g, m2)
         return "restart"
@@ -717,6 +738,7 @@ class MassEstimator:
             self._refresh()
             return
         x = sol[0]
+        self._armed = max(0, self._armed - 1)
         if self.settings.load_change:
             self._window.append((t, a, b))
             if len(self._window) > LOAD_WINDOW:
@@ -754,7 +776,8 @@ class MassEstimator:
                 self.counters["batches_outliers"] += 1
                 self._push_sig(sig_b)
                 self._run_rejects += 1
-                if self.settings.load_change and self._run_rejects >= RUN_REJECT_RESTART:
+                need = RUN_REJECT_RESTART if self._armed > 0 else RUN_REJECT_RESTART_MOVING
+                if self.settings.load_change and self._run_rejects >= need:
                     # the data no longer fit the running solution: a change the window test
                     # could not confirm (too little excitation); restart rather than stall
                     g, m2, _ = self._window_scores(x)
@@ -858,6 +881,8 @@ class MassEstimator:
             "alarm": self._alarm,
             "alarm_sign": self._alarm_sign,
             "run_rejects": self._run_rejects,
+            "armed": self._armed,
+            "stop_t": self._stop_t if math.isfinite(self._stop_t) else None,
             "load_change": self._load_change,
             "valid": self._valid,
             "status": self._status.name,
@@ -917,6 +942,8 @@ class MassEstimator:
             obj._alarm = int(d["alarm"])
             obj._alarm_sign = float(d["alarm_sign"])
             obj._run_rejects = int(d["run_rejects"])
+            obj._armed = LOAD_ARM_BATCHES  # parked in between: the load may have changed
+            obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
             obj._status = Status[d["status"]]

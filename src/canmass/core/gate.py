@@ -24,6 +24,9 @@ from canmass.core import downsample
 from canmass.core.regress import CH, EV_SHIFT, finish_rows
 
 EV_SPEED = 64  #: |v| <= v_min (filtered)
+#: Standstill for the load-change test: filtered |v| below this for STANDSTILL_S.
+STANDSTILL_MPS = 0.5
+STANDSTILL_S = 2.0
 EV_SLIP = 128
 EV_CORNER = 256
 
@@ -53,6 +56,7 @@ class GateState:
     pend_ok: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
     rows_seen: int = 0
     rows_used: int = 0
+    still_ticks: int = 0  #: consecutive ticks at standstill so far
     excluded_by: dict[str, int] = field(default_factory=dict)
 
 
@@ -83,6 +87,26 @@ class Gate:
         """A new segment starts at tick ``k_start``: flush pending rows, exclude start-up."""
         out = self.flush(state)
         state.until = k_start + self.startup - 1
+        return out
+
+    def standstills(self, state: GateState, t: np.ndarray, f: np.ndarray) -> list[float]:
+        """Times at which a standstill (filtered |v| < ``STANDSTILL_MPS``) reaches
+        ``STANDSTILL_S``, one per standstill, carried across blocks in ``state``."""
+        still = np.abs(f[:, CH["v"]]) < STANDSTILL_MPS
+        need = round(STANDSTILL_S * self.rate_hz)
+        out: list[float] = []
+        run = state.still_ticks
+        if still.all():
+            if run < need <= run + len(still):
+                out.append(float(t[need - run - 1]))
+            state.still_ticks = run + len(still)
+            return out
+        # run lengths: ticks since the last moving tick, continuing the previous block's run
+        idx = np.arange(len(still))
+        last_moving = np.maximum.accumulate(np.where(~still, idx, -1))
+        length = np.where(still, idx - last_moving + np.where(last_moving < 0, run, 0), 0)
+        out = [float(x) for x in t[length == need]]
+        state.still_ticks = int(length[-1])
         return out
 
     def events(self, f: np.ndarray, ev: np.ndarray) -> np.ndarray:

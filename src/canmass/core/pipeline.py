@@ -460,6 +460,10 @@ class Pipeline:
         self._k_next = k0
         self._align.reset()
         self.noise.break_chain()
+        self._gstate.still_ticks = 0
+        note_stop = getattr(self.estimator, "note_stop", None)
+        if note_stop is not None and self.first_data_ts is not None:
+            note_stop(ts)  # a gap: the vehicle may have been loaded meanwhile
         self._rstate.reset()
         self._fstate.reset()
         self._ring.clear()
@@ -587,6 +591,10 @@ class Pipeline:
             filtered = np.concatenate([head, lowpass.run(self._fstate, ch[i0:])])
         else:
             filtered = lowpass.run(self._fstate, ch)
+        note_stop = getattr(self.estimator, "note_stop", None)
+        if note_stop is not None:
+            for ts in self._gate.standstills(self._gstate, t, filtered):
+                note_stop(ts)
         tr, A, B = self._gate.run(self._gstate, k, t, filtered, ev)
         self._update(tr, A, B)
 
