@@ -7,6 +7,7 @@ per estimator and the goals of issue 4, each met or not met, with the numbers.
 
     .venv/bin/python benchmarks/bench_accuracy.py            # the full grid, 2 processes
     .venv/bin/python benchmarks/bench_accuracy.py --seeds 1  # a quicker look
+    .venv/bin/python benchmarks/bench_accuracy.py --first-seed 6  # hold-out drives (seeds 6-10)
 
 Error = estimate / true mass − 1 of every report (one per output period, any status). "t1%" is
 the time from which every later report stays within 1 %. Coverage is the share of VALID reports
@@ -333,6 +334,9 @@ def attribute(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (5)")
+    ap.add_argument(
+        "--first-seed", type=int, default=1, help="first seed (1); others give hold-out drives"
+    )
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-load-change", action="store_true")
@@ -367,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         for p in (args.profile or PROFILES)
         for nz in (args.noise or NOISES)
         for m in MASSES
-        for s in range(1, args.seeds + 1)
+        for s in range(args.first_seed, args.first_seed + args.seeds)
     ]
     lc_tasks = (
         []
