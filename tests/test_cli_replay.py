@@ -44,7 +44,8 @@ def test_replay_synthetic_log_jsonl_and_summary(synth_log, capsys) -> None:
     assert recs[-1]["mass_kg"] == pytest.approx(d.mass_kg, rel=0.01)
     assert recs[-1]["status"] in ("VALID", "CONVERGING")
     err = cap.err.strip().splitlines()
-    assert len(err) == 1 and "frames" in err[0] and "kg" in err[0]
+    assert "frames" in err[0] and "kg" in err[0]
+    assert len(err) == 1 or (len(err) == 2 and err[1].startswith("  sensor noise measured")), err
     assert "Traceback" not in cap.err
 
 
@@ -56,10 +57,13 @@ def test_replay_rav4_minute_decodes_without_errors(tmp_path, capsys) -> None:
     assert cap.out == ""
     recs = _lines(out.read_text())
     assert len(recs) == 61 and recs[-1]["final"] is True
-    summary = cap.err.strip().splitlines()[-1]
+    *_, summary, noise = cap.err.strip().splitlines()
     assert "53800 frames" in summary
     for bad in ("malformed", "short_dlc", "out_of_range", "late"):
         assert bad not in summary
+    # the RAV4's accelerometer is noisier than the default guess, its speed quieter
+    assert "acceleration 0.0857 (noise_std 0.05)" in noise
+    assert "vehicle_speed 0.0166 (noise_std 0.05)" in noise
     # a mass in the plausible range for a loaded RAV4 (reference 1792 kg ± 5 %, see README)
     assert 1300 <= recs[-1]["mass_kg"] <= 2600
 

@@ -137,6 +137,9 @@ def main(args: argparse.Namespace) -> int:
             return _fail(f"{args.plot}: cannot draw the plot: {e}")
     if not args.quiet:
         print(summary(args.log, log.stats, pipe, final[-1], wall), file=sys.stderr)
+        noise = noise_summary(pipe)
+        if noise:
+            print(noise, file=sys.stderr)
         for ex in log.stats.examples[:3]:
             print(f"  skipped {ex}", file=sys.stderr)
     return 0
@@ -173,6 +176,17 @@ def summary(path: str, stats: Any, pipe: Any, est: Any, wall_s: float) -> str:
         f"in {wall_s:.2f} s{speed}; rows used {c['rows_used']}/{c['rows']}; "
         f"mass {mass} {est.status.name} after {est.updates} updates"
     )
+
+
+def noise_summary(pipe: Any) -> str:
+    """Measured sensor noise next to the config's ``noise_std`` (a hint for tuning it)."""
+    measured = getattr(pipe, "measured_raw_noise", lambda: {})()
+    parts = [
+        f"{role} {s:.3g} (noise_std {pipe.cfg.noise(role):.3g})"
+        for role, s in measured.items()
+        if s is not None
+    ]
+    return f"  sensor noise measured (SI, 1σ): {', '.join(parts)}" if parts else ""
 
 
 def plot(series: list[tuple[float, float, float, str]], path: str, title: str = "") -> None:
