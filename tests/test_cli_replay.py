@@ -62,8 +62,8 @@ def test_replay_rav4_minute_decodes_without_errors(tmp_path, capsys) -> None:
     for bad in ("malformed", "short_dlc", "out_of_range", "late"):
         assert bad not in summary
     # the RAV4's accelerometer is noisier than the default guess, its speed quieter
-    assert "acceleration 0.0857 (noise_std 0.05)" in noise
-    assert "vehicle_speed 0.0166 (noise_std 0.05)" in noise
+    assert "acceleration 0.0867 (noise_std 0.05)" in noise
+    assert "vehicle_speed 0.0167 (noise_std 0.05)" in noise
     # a mass in the plausible range for a loaded RAV4 (reference 1792 kg ± 5 %, see README)
     assert 1300 <= recs[-1]["mass_kg"] <= 2600
 

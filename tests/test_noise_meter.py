@@ -23,9 +23,21 @@ def test_second_differences_continue_across_blocks() -> None:
 
 
 def test_held_values_carry_no_noise_information() -> None:
-    d, _ = second_differences(np.empty(0), np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]))
-    assert np.isnan(d[2]) and np.isnan(d[3]) and np.isnan(d[6])
-    assert np.isfinite(d[4]) and np.isfinite(d[5])
+    d, _ = second_differences(np.empty(0), np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 3.0, 2.0]))
+    assert np.isnan(d[:8]).all()  # every triple up to x[7] holds a repeated neighbour pair
+    assert np.isfinite(d[8])  # (1, 3, 2)
+
+
+def test_a_signal_updated_slower_than_its_frames_reads_as_its_own_noise() -> None:
+    """An ECU that refreshes the value every 3rd frame: the steps are not noise."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 200, 0.01)
+    fresh = np.sin(t[::3]) + 0.02 * rng.standard_normal(len(t[::3]))
+    x = np.repeat(fresh, 3)[: len(t)]
+    meter = NoiseMeter([0.05], min_samples=100)
+    meter.add(0, t, x)
+    meter.advance(t[-1])
+    assert meter.std(0) is None  # nothing but repeats and steps: no noise figure, config stands
 
 
 @pytest.mark.parametrize("sigma", [0.02, 0.05, 0.15])

@@ -11,7 +11,8 @@ estimates the raw std from *second differences of consecutive samples* of one si
 For white noise ``d`` has the noise's variance; a driving signal sampled at 50–100 Hz changes so
 little over three samples that its own share is negligible (accelerations, shifts and stops
 included: the median ignores the few triples at a corner). The samples are the decoded frames of
-the signal's own message, not the 100 Hz grid (a zero-order hold would repeat values).
+the signal's own message, not the 100 Hz grid (a zero-order hold would repeat values); triples
+with a repeated value are skipped (see :func:`second_differences`).
 
 The median comes from a histogram of ``|d|`` on log-spaced bins around the configured std (2 %
 wide), so the memory is bounded and the result does not depend on how frames are batched: samples
@@ -40,15 +41,17 @@ def second_differences(prev: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.
     """Scaled second differences ``d_k`` of ``x`` continuing ``prev`` (the last ≤ 2 samples).
 
     Returns ``(d, new_prev)``; ``d[i]`` belongs to ``x[i]`` (NaN for the first two samples of a
-    chain and where all three samples are equal: a held or standing-still value carries no
-    information about the noise). Pure: the caller keeps ``new_prev``.
+    chain and where two neighbours of the triple are equal: a held value — standing still, or
+    a signal the sender updates less often than it sends the frame — carries no information
+    about the noise, and its steps are the signal's, not noise). Pure: the caller keeps
+    ``new_prev``.
     """
     full = np.concatenate([prev[-2:], x])
     n_prev = len(full) - len(x)
     out = np.full(len(x), np.nan)
     if len(full) >= 3:
         d = (full[2:] - 2.0 * full[1:-1] + full[:-2]) / math.sqrt(6.0)  # d[m] ↔ full[m + 2]
-        d[(full[2:] == full[1:-1]) & (full[1:-1] == full[:-2])] = np.nan
+        d[(full[2:] == full[1:-1]) | (full[1:-1] == full[:-2])] = np.nan
         out[max(0, 2 - n_prev) :] = d[max(0, n_prev - 2) :]
     return out, full[-2:]
 

@@ -187,7 +187,9 @@ class Pipeline:
         self.sos = lowpass.design(cfg.filter, self.rate)
         self.noise_std = column_noise_std(cfg, self.sos)
         # online noise measurement: (slot id, value column) -> meter index, per measured role
-        self._noise_roles = [r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col]
+        self._noise_roles = [
+            r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col and cfg.noise(r) > 0
+        ]
         self.noise = NoiseMeter([cfg.noise(r) for r in self._noise_roles])
         self._noise_taps: dict[int, list[tuple[int, int]]] = {}
         for jm, role in enumerate(self._noise_roles):
