@@ -8,6 +8,7 @@ per estimator and the goals of issue 4, each met or not met, with the numbers.
     .venv/bin/python benchmarks/bench_accuracy.py            # the full grid, 2 processes
     .venv/bin/python benchmarks/bench_accuracy.py --seeds 1  # a quicker look
     .venv/bin/python benchmarks/bench_accuracy.py --first-seed 6  # hold-out drives (seeds 6-10)
+    .venv/bin/python benchmarks/bench_accuracy.py --project  # mass error per unmodelled force
 
 Error = estimate / true mass − 1 of every report (one per output period, any status). "t1%" is
 the time from which every later report stays within 1 %. Coverage is the share of VALID reports
@@ -331,6 +332,111 @@ def attribute(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Forces the estimator's model (eq. 11/13) lacks, as ``B − A·x_true`` splits them (``--project``).
+FORCES = ("wind", "cornering", "spin", "accel_bias")
+
+
+def _project(task: Task) -> tuple[Task, float, dict[str, float]]:
+    """One drive: its final TLS error and, per unmodelled force, the mass error it causes.
+
+    Every force of the true drive that eq. 13 does not contain (``B − A·x_true = F_drive −
+    F_road + (F_aero − c_x·ρ/2·A·v²) + F_corner − m·bias``) is filtered like the chain's
+    columns, sampled at the rows the gate passed and projected onto those rows' regression
+    (``δx = A⁺·f``): the mass error that force alone would cause, in %. Unlike switching a
+    disturbance off in the simulator, this keeps the drive itself unchanged.
+    """
+    import numpy as np
+    from scipy import signal
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config()
+    db = load_dbc(cfg.dbc).db
+    sim = simulate(
+        cfg,
+        mass_kg=task.mass,
+        profile=task.profile,
+        duration_s=task.duration,
+        seed=task.seed,
+        noise_scale=task.noise,
+        db=db,
+    )
+    pipe = Pipeline(cfg, db, method="tls")
+    rows: list[tuple[np.ndarray, np.ndarray]] = []
+    update = pipe.estimator.update
+
+    def capture(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+        rows.append((np.array(t), np.array(a)))
+        update(t, a, b)
+
+    pipe.estimator.update = capture  # type: ignore[method-assign]
+    frames = list(sim.frames)
+    for i in range(0, len(frames), BATCH):
+        pipe.feed(frames[i : i + BATCH])
+    final = pipe.finish()[-1]
+    t = np.concatenate([r[0] for r in rows]) - float(sim.truth["t0"])
+    a = np.vstack([r[1] for r in rows])
+    d = sim.drive
+    area = cfg.vehicle.frontal_area_m2
+    forces = {
+        "wind": d.f_aero - d.c_x * d.rho / 2 * area * d.v * np.abs(d.v),
+        "cornering": d.f_corner,
+        "spin": d.f_drive - d.f_road,
+        "accel_bias": -d.mass * d.accel_bias,
+    }
+    step = round(1.0 / (cfg.rate_hz * (d.t[1] - d.t[0])))  # 1 kHz truth -> the 100 Hz grid
+    t_grid = d.t[::step]
+    pinv = np.linalg.pinv(a)
+    out = {}
+    for name, f in forces.items():
+        filtered = signal.sosfilt(pipe.sos, np.broadcast_to(f, d.t.shape)[::step])
+        dx = pinv @ np.interp(t, t_grid, filtered)
+        out[name] = 100.0 * float(dx[1]) / task.mass
+    return task, 100.0 * (final.mass_kg / task.mass - 1.0), out
+
+
+def project(args: argparse.Namespace) -> int:
+    """``--project``: which unmodelled force costs how much mass error, per drive of the grid."""
+    tasks = [
+        Task(m, p, nz, s, args.duration, ("tls",))
+        for p in (args.profile or PROFILES)
+        for nz in (args.noise or NOISES)
+        for m in MASSES
+        for s in range(args.first_seed, args.first_seed + args.seeds)
+    ]
+    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
+    with ctx.Pool(args.jobs) as pool:
+        res = list(pool.imap(_project, tasks))
+    print(
+        "bench_accuracy --project: mass error % each unmodelled force causes at the used rows "
+        "(projection of the filtered true force), and the final TLS error"
+    )
+    head = (
+        f"{'mass':>5} {'prof':<4} {'nz':>2} {'seed':>4} | {'final':>6} |"
+        + "".join(f" {n:>10}" for n in FORCES)
+        + f" | {'sum':>6} {'rest':>6}"
+    )
+    print(head)
+    print("-" * len(head))
+    for task, err, parts in res:
+        total = sum(parts.values())
+        print(
+            f"{task.mass:5.0f} {task.profile:<4} {task.noise:2.0f} {task.seed:4d} | {err:+6.2f} |"
+            + "".join(f" {parts[n]:+10.2f}" for n in FORCES)
+            + f" | {total:+6.2f} {err - total:+6.2f}"
+        )
+    rest = statistics.fmean(abs(r[1] - sum(r[2].values())) for r in res)
+    print(
+        "mean |.| %:"
+        + "".join(f" {n} {statistics.fmean(abs(r[2][n]) for r in res):.2f}" for n in FORCES)
+        + f"; rest (sensor noise, estimator) {rest:.2f}"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (5)")
@@ -359,9 +465,16 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="instead of the grid: each disturbance alone (and none, and all), TLS, noise 1",
     )
+    ap.add_argument(
+        "--project",
+        action="store_true",
+        help="instead of the grid's goals: the mass error each unmodelled force causes per drive",
+    )
     args = ap.parse_args(argv)
     if args.attribute:
         return attribute(args)
+    if args.project:
+        return project(args)
 
     dist = None
     if args.disturbances is not None:
