@@ -72,12 +72,11 @@ class RunResult:
     extra: dict = field(default_factory=dict)
 
 
-def _run(task: Task) -> list[RunResult]:
-    """Simulate one drive and replay it with each method (in a worker process)."""
+def _simulate(task: Task):
+    """The task's drive with the default config: ``(cfg, db, SimResult, seconds simulating)``."""
     from canmass.config import load_config
-    from canmass.core.pipeline import Pipeline
     from canmass.dbc import load_dbc
-    from canmass.sim import mass_at, simulate
+    from canmass.sim import simulate
 
     cfg = load_config()
     db = load_dbc(cfg.dbc).db
@@ -99,17 +98,31 @@ def _run(task: Task) -> list[RunResult]:
             **({"disturbances": task.disturbances} if task.disturbances is not None else {}),
         },
     )
-    sim_s = time.perf_counter() - t0
+    return cfg, db, sim, time.perf_counter() - t0
+
+
+def _replay(pipe, frames: list) -> list:
+    """Feed ``frames`` to ``pipe`` in BATCH-sized calls (as ``canmass replay``); all estimates."""
+    ests = []
+    for i in range(0, len(frames), BATCH):
+        ests.extend(pipe.feed(frames[i : i + BATCH]))
+    ests.extend(pipe.finish())
+    return ests
+
+
+def _run(task: Task) -> list[RunResult]:
+    """Simulate one drive and replay it with each method (in a worker process)."""
+    from canmass.core.pipeline import Pipeline
+    from canmass.sim import mass_at
+
+    cfg, db, sim, sim_s = _simulate(task)
     frames = list(sim.frames)
     base = float(sim.truth["t0"])
     out = []
     for method in task.methods:
         t1 = time.perf_counter()
         pipe = Pipeline(cfg, db, method=method)
-        ests = []
-        for i in range(0, len(frames), BATCH):
-            ests.extend(pipe.feed(frames[i : i + BATCH]))
-        ests.extend(pipe.finish())
+        ests = _replay(pipe, frames)
         replay_s = time.perf_counter() - t1
         r = RunResult(task, method, [], [], [], [], [], [], 0, 0.0, sim_s, replay_s)
         for e in ests:
@@ -348,22 +361,9 @@ def _project(task: Task) -> tuple[Task, float, dict[str, float]]:
     import numpy as np
     from scipy import signal
 
-    from canmass.config import load_config
     from canmass.core.pipeline import Pipeline
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
 
-    cfg = load_config()
-    db = load_dbc(cfg.dbc).db
-    sim = simulate(
-        cfg,
-        mass_kg=task.mass,
-        profile=task.profile,
-        duration_s=task.duration,
-        seed=task.seed,
-        noise_scale=task.noise,
-        db=db,
-    )
+    cfg, db, sim, _ = _simulate(task)
     pipe = Pipeline(cfg, db, method="tls")
     rows: list[tuple[np.ndarray, np.ndarray]] = []
     update = pipe.estimator.update
@@ -373,10 +373,7 @@ def _project(task: Task) -> tuple[Task, float, dict[str, float]]:
         update(t, a, b)
 
     pipe.estimator.update = capture  # type: ignore[method-assign]
-    frames = list(sim.frames)
-    for i in range(0, len(frames), BATCH):
-        pipe.feed(frames[i : i + BATCH])
-    final = pipe.finish()[-1]
+    final = _replay(pipe, list(sim.frames))[-1]
     t = np.concatenate([r[0] for r in rows]) - float(sim.truth["t0"])
     a = np.vstack([r[1] for r in rows])
     d = sim.drive
@@ -392,7 +389,7 @@ def _project(task: Task) -> tuple[Task, float, dict[str, float]]:
     pinv = np.linalg.pinv(a)
     out = {}
     for name, f in forces.items():
-        filtered = signal.sosfilt(pipe.sos, np.broadcast_to(f, d.t.shape)[::step])
+        filtered = signal.sosfilt(pipe.sos, f[::step])
         dx = pinv @ np.interp(t, t_grid, filtered)
         out[name] = 100.0 * float(dx[1]) / task.mass
     return task, 100.0 * (final.mass_kg / task.mass - 1.0), out
