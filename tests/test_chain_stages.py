@@ -361,3 +361,25 @@ def test_group_sources_share_timestamps_and_skip_unusable_values() -> None:
     blk = align(st, 5, 7)
     np.testing.assert_allclose(blk.values[:, 1], [13, 13])
     assert st.last_ts[1] == pytest.approx(0.031) and st.last_ts[0] == pytest.approx(0.041)
+
+
+@pytest.mark.parametrize("block", [1, 37, 200, 1200])
+def test_gate_reports_each_standstill_once_whatever_the_blocks(block: int) -> None:
+    """Standstills (filtered |v| < 0.5 m/s) reported when they reach 2 s; a 1.5 s stop is not."""
+    v = np.r_[
+        np.full(100, 5.0),
+        np.zeros(450),
+        np.full(100, 5.0),
+        np.zeros(150),
+        np.full(30, 5.0),
+        np.zeros(250),
+    ]
+    f = np.zeros((len(v), len(CHANNELS)))
+    f[:, CH["v"]] = v
+    t = np.arange(len(v)) / 100
+    gate = Gate(GateSettings(), 100, 10)
+    st = GateState()
+    got: list[float] = []
+    for a in range(0, len(v), block):
+        got += gate.standstills(st, t[a : a + block], f[a : a + block])
+    assert got == pytest.approx([2.99, 10.29])

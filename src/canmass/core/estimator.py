@@ -881,7 +881,6 @@ class MassEstimator:
             "alarm": self._alarm,
             "alarm_sign": self._alarm_sign,
             "run_rejects": self._run_rejects,
-            "armed": self._armed,
             "stop_t": self._stop_t if math.isfinite(self._stop_t) else None,
             "load_change": self._load_change,
             "valid": self._valid,

@@ -93,21 +93,16 @@ class Gate:
         """Times at which a standstill (filtered |v| < ``STANDSTILL_MPS``) reaches
         ``STANDSTILL_S``, one per standstill, carried across blocks in ``state``."""
         still = np.abs(f[:, CH["v"]]) < STANDSTILL_MPS
+        if len(still) == 0:
+            return []
         need = round(STANDSTILL_S * self.rate_hz)
-        out: list[float] = []
-        run = state.still_ticks
-        if still.all():
-            if run < need <= run + len(still):
-                out.append(float(t[need - run - 1]))
-            state.still_ticks = run + len(still)
-            return out
         # run lengths: ticks since the last moving tick, continuing the previous block's run
         idx = np.arange(len(still))
         last_moving = np.maximum.accumulate(np.where(~still, idx, -1))
-        length = np.where(still, idx - last_moving + np.where(last_moving < 0, run, 0), 0)
-        out = [float(x) for x in t[length == need]]
+        carried = np.where(last_moving < 0, state.still_ticks, 0)
+        length = np.where(still, idx - last_moving + carried, 0)
         state.still_ticks = int(length[-1])
-        return out
+        return [float(x) for x in t[length == need]]
 
     def events(self, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
         """Raw event bits plus the filtered-signal events (speed, slip, cornering)."""
