@@ -220,15 +220,20 @@ def test_bind_reports_each_problem_as_file_key_reason(tmp_path, default, edit, k
     assert words in errors[0]
 
 
-def test_unknown_dbc_unit_asks_for_a_config_unit(tmp_path) -> None:
-    dbc = (
-        (ROOT / "dbc" / "canmass.dbc")
-        .read_text()
-        .replace('"km/h" CANMASS\n SG_ LongAccel', '"furlongs" CANMASS\n SG_ LongAccel')
-    )
-    (tmp_path / "x.dbc").write_text(dbc)
+def _doc_with_edited_dbc(tmp_path, old: str, new: str) -> dict:
+    """The default config, pointing at a copy of the bundled DBC with ``old`` replaced."""
+    dbc = (ROOT / "dbc" / "canmass.dbc").read_text()
+    assert old in dbc
+    (tmp_path / "x.dbc").write_text(dbc.replace(old, new))
     doc = default_doc()
     doc["dbc"] = "x.dbc"
+    return doc
+
+
+def test_unknown_dbc_unit_asks_for_a_config_unit(tmp_path) -> None:
+    doc = _doc_with_edited_dbc(
+        tmp_path, '"km/h" CANMASS\n SG_ LongAccel', '"furlongs" CANMASS\n SG_ LongAccel'
+    )
     cfg = load_config(write_config(tmp_path, doc))
     _, problems = bind(cfg, load_dbc(cfg.dbc).db)
     errors = [str(p) for p in problems if p.severity == "error"]
@@ -244,14 +249,7 @@ def test_unknown_dbc_unit_asks_for_a_config_unit(tmp_path) -> None:
 
 
 def test_output_message_must_have_its_four_signals(tmp_path) -> None:
-    dbc = (
-        (ROOT / "dbc" / "canmass.dbc")
-        .read_text()
-        .replace(" SG_ Counter : 36|4@1+", " SG_ Cnt : 36|4@1+")
-    )
-    (tmp_path / "x.dbc").write_text(dbc)
-    doc = default_doc()
-    doc["dbc"] = "x.dbc"
+    doc = _doc_with_edited_dbc(tmp_path, " SG_ Counter : 36|4@1+", " SG_ Cnt : 36|4@1+")
     cfg = load_config(write_config(tmp_path, doc))
     _, problems = bind(cfg, load_dbc(cfg.dbc).db)
     errors = [str(p) for p in problems if p.severity == "error"]
@@ -369,8 +367,8 @@ def test_can_filters_cover_exactly_the_used_inputs(default) -> None:
 
 def test_multiplexed_message_falls_back_to_cantools(tmp_path) -> None:
     """Only frames carrying the configured signal's multiplexer value update the role."""
-    dbc = (ROOT / "dbc" / "canmass.dbc").read_text()
-    dbc = dbc.replace(
+    doc = _doc_with_edited_dbc(
+        tmp_path,
         "BO_ 928 Ambient: 8 ECU_BODY\n"
         ' SG_ AmbientTemperature : 0|8@1+ (0.5,-40) [-40|87.5] "degC" CANMASS\n'
         ' SG_ AmbientPressure : 8|16@1+ (0.1,0) [500|1200] "hPa" CANMASS\n',
@@ -379,9 +377,6 @@ def test_multiplexed_message_falls_back_to_cantools(tmp_path) -> None:
         ' SG_ AmbientTemperature m1 : 0|8@1+ (0.5,-40) [-40|87.5] "degC" CANMASS\n'
         ' SG_ AmbientPressure m2 : 8|16@1+ (0.1,0) [500|1200] "hPa" CANMASS\n',
     )
-    (tmp_path / "mux.dbc").write_text(dbc)
-    doc = default_doc()
-    doc["dbc"] = "mux.dbc"
     cfg = load_config(write_config(tmp_path, doc))
     db = load_dbc(cfg.dbc).db
     plan, problems = bind(cfg, db)

@@ -75,6 +75,17 @@ def test_truth_within_two_sigma_for_90_percent_of_valid_reports() -> None:
     assert cov >= 0.90, cov
 
 
+#: +300 kg at 300 s on an 800 s drive (accel std 0.5 m/s², gusts 1 m/s, no curves).
+LOAD_STEP = dict(
+    duration_s=800.0,
+    step_at_s=300.0,
+    step_kg=300.0,
+    accel_std=0.5,
+    gust_std_mps=1.0,
+    corner_rate_per_min=0.0,
+)
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_load_step_is_detected_and_tracked(seed: int) -> None:
     """+300 kg at t = 300 s (2 000 → 2 300 kg; accel std 0.5 m/s², gusts 1 m/s, no curves — the
@@ -82,16 +93,7 @@ def test_load_step_is_detected_and_tracked(seed: int) -> None:
     is within 1 % of the new mass once 3 000 rows (300 s of 10 Hz rows) have arrived after the
     step. (Measured, not asserted: with curves at 0.5/min 10 of 12 seeds meet this, with the
     default disturbances of :func:`drive` 7 of 12.)"""
-    rows, est, out = _run(
-        seed,
-        stop_at_s=300.0,
-        duration_s=800.0,
-        step_at_s=300.0,
-        step_kg=300.0,
-        accel_std=0.5,
-        gust_std_mps=1.0,
-        corner_rate_per_min=0.0,
-    )
+    rows, est, out = _run(seed, stop_at_s=300.0, **LOAD_STEP)
     first_after = int(np.searchsorted(rows.t, 300.0))
     assert est.counters["load_changes"] >= 1
     assert any(e.status is Status.LOAD_CHANGE for e, _, j in out if j > first_after)
@@ -106,15 +108,7 @@ def test_load_step_without_a_standstill_still_gets_through(seed: int) -> None:
     window test needs LOAD_PERSIST_MOVING consecutive candidates instead of LOAD_PERSIST, but
     the change is still confirmed, and the estimate is within 1 % of the new mass 3 000 rows
     after the step."""
-    rows, est, out = _run(
-        seed,
-        duration_s=800.0,
-        step_at_s=300.0,
-        step_kg=300.0,
-        accel_std=0.5,
-        gust_std_mps=1.0,
-        corner_rate_per_min=0.0,
-    )
+    rows, est, out = _run(seed, **LOAD_STEP)
     first_after = int(np.searchsorted(rows.t, 300.0))
     assert est.counters["load_changes"] == 1
     assert any(e.status is Status.LOAD_CHANGE for e, _, j in out if j > first_after)
