@@ -151,3 +151,20 @@ def test_measured_noise_survives_a_restart() -> None:
     other = dict(state, estimator=dict(state["estimator"], noise_std_config=[0, 1, 1, 1]))
     with pytest.raises(ValueError, match="noise_std"):
         Pipeline(cfg, db).load_state(other)
+
+
+def test_force_signals_without_noise_do_not_break_tls(tmp_path) -> None:
+    """noise_std 0 for the torque and the speed (a config may say so) left B with std 0, which
+    TLS refuses: the pipeline raised at start. B now gets B_FALLBACK_STD."""
+    from canmass.config import load_config
+    from canmass.core.noise import B_FALLBACK_STD
+    from canmass.core.pipeline import Pipeline
+    from canmass.dbc import load_dbc
+    from chain_synth import default_doc, write_config
+
+    doc = default_doc()
+    doc["noise_std"] = {"clutch_torque": 0.0, "vehicle_speed": 0.0}
+    cfg = load_config(write_config(tmp_path, doc))
+    pipe = Pipeline(cfg, load_dbc(cfg.dbc).db)
+    assert pipe.noise_std[3] == B_FALLBACK_STD
+    assert pipe.noise_std[2] == 0.0  # an input without noise is an exact column, as before

@@ -83,7 +83,7 @@ from typing import Any
 
 import numpy as np
 
-from canmass.config import R_DRY_AIR, Config, EstimatorSettings
+from canmass.config import Config, EstimatorSettings
 from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
 from canmass.core.rls import RecursiveLS
 from canmass.core.tls import IncrementalTLS, tls_solve
@@ -995,48 +995,16 @@ class RlsMassEstimator(MassEstimator):
 # construction from a config
 
 
-def _filter_noise_gain(cfg: Config) -> float:
-    """√Σh² of the configured Butterworth low-pass (white-noise std gain)."""
-    from scipy import signal
-
-    f = cfg.filter
-    sos = signal.butter(f.order, f.cutoff_hz, fs=cfg.rate_hz, output="sos")
-    x = np.zeros(4096)
-    x[0] = 1.0
-    h = signal.sosfilt(sos, x)
-    return float(np.sqrt(np.sum(h * h)))
-
-
 def default_noise_std(cfg: Config) -> tuple[float, float, float, float]:
-    """Approximate *filtered* noise stds of the columns of ``[A B]`` from a config.
+    """Filtered noise stds of the columns of ``[A B]`` from a config: the configured raw stds
+    through the configured filter (:func:`canmass.core.noise.column_noise_std`, the pipeline's
+    own starting values)."""
+    from canmass.core import filter as lowpass
+    from canmass.core.noise import column_noise_std
 
-    Raw stds (``cfg.noise``) times the filter's noise gain ``√Σh²``; the drag column
-    ``ρ/2·A_f·v²`` uses ``ρ/2·A_f·2·v·σ_v`` at a typical 20 m/s; ``B`` uses the force model's
-    sensitivity to its torque signal at a middle gear / typical operating point. Only the ratios
-    matter to TLS; the pipeline should pass the exact values it knows when it can.
-    """
-    gain = _filter_noise_gain(cfg)
-    veh = cfg.vehicle
-    env = cfg.environment
-    rho = env.air_pressure_pa / (R_DRY_AIR * env.air_temperature_k)
-    v_typ = 20.0
-    s_a = cfg.noise("acceleration")
-    s_v = cfg.noise("vehicle_speed")
-    s_drag = 0.5 * rho * veh.frontal_area_m2 * 2.0 * v_typ * s_v
-    eta = veh.drivetrain_efficiency
-    if cfg.force_model == "clutch_torque":
-        ratios = sorted(veh.gear_ratios) or [1.0]
-        i_mid = ratios[len(ratios) // 2]
-        s_f = cfg.noise("clutch_torque") * i_mid * veh.final_drive_ratio * eta / veh.wheel_radius_m
-    elif cfg.force_model == "engine_power":
-        omega_typ = 2000.0 * 2.0 * math.pi / 60.0
-        s_f = eta * cfg.noise("engine_torque") * omega_typ / v_typ
-    else:
-        s_f = cfg.noise("motor_torque") * veh.final_drive_ratio * eta / veh.wheel_radius_m
-    # dv/dt noise through m_rot is small next to the torque noise and is not modelled here
-    vals = (0.0, s_a * gain, s_drag * gain, s_f * gain)
-    fallback = DEFAULT_NOISE_STD
-    return tuple(v if v > 0 or i == 0 else fallback[i] for i, v in enumerate(vals))  # type: ignore[return-value]
+    sos = lowpass.design(cfg.filter, cfg.rate_hz)
+    gains = (lowpass.noise_gain(sos), lowpass.derivative_noise_gain(sos, cfg.rate_hz))
+    return tuple(column_noise_std(cfg, gains))  # type: ignore[return-value]
 
 
 def make_estimator(

@@ -28,8 +28,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: 1 / Φ⁻¹(0.75): median |N(0, σ²)| = σ / MAD_TO_SIGMA.
-MAD_TO_SIGMA = 1.482602218505602
+from canmass.config import Config
+from canmass.core.outliers import MAD_TO_SIGMA
+from canmass.core.regress import air_density, rotating_mass
+
+#: Operating point at which the raw noise stds are propagated to the columns.
+V_NOMINAL_MPS = 20.0
+OMEGA_NOMINAL_RAD_S = 2500 * 2 * math.pi / 60
+TORQUE_NOMINAL_NM = 100.0
+#: Filtered std of ``B`` (N) when the config gives the force signals no noise at all.
+B_FALLBACK_STD = 20.0
 #: Histogram range around the nominal std (decades below, above) and bins per decade.
 DECADES = (3, 3)
 BINS_PER_DECADE = 115  # 2 % per bin
@@ -133,3 +141,64 @@ class NoiseMeter:
         frac = (half - below) / c[i] if c[i] else 0.5
         e = self._exp[i - 1] + frac * (self._exp[i] - self._exp[i - 1])
         return float(MAD_TO_SIGMA * self.nominal[j] * 10.0**e)
+
+
+#: Roles whose raw noise std the pipeline measures with a :class:`NoiseMeter`; it replaces the
+#: config's ``noise_std`` in the TLS column scaling once enough samples are in.
+MEASURED_NOISE_ROLES = (
+    "acceleration",
+    "vehicle_speed",
+    "clutch_torque",
+    "engine_torque",
+    "engine_speed",
+    "motor_torque",
+)
+
+
+def column_noise_std(
+    cfg: Config, gains: tuple[float, float], raw: dict[str, float] | None = None
+) -> list[float]:
+    """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact).
+
+    Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
+    force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
+    and scaled by the filter's ``gains``: the white-noise gain √Σh² and that of the difference
+    quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gain` and
+    :func:`~canmass.core.filter.derivative_noise_gain`. TLS needs a positive std on ``B``: a
+    config whose force signals have no noise gets ``B_FALLBACK_STD``.
+    """
+    veh = cfg.vehicle
+    gain, dgain = gains
+    env = cfg.environment
+    rho = float(air_density(env.air_pressure_pa, env.air_temperature_k))
+    given = raw or {}
+
+    def noise(role: str) -> float:
+        return given.get(role, cfg.noise(role))
+
+    s_v = noise("vehicle_speed")
+    s_acc = noise("acceleration") * gain
+    s_drag = rho * veh.frontal_area_m2 * V_NOMINAL_MPS * s_v * gain  # d(ρ/2 A v²)/dv · σ_v
+    if veh.gear_inertia_kgm2:
+        inertia = float(np.median(veh.gear_inertia_kgm2))
+    else:
+        inertia = veh.rotating_inertia_kgm2
+    m_rot = float(rotating_mass(inertia, veh.wheel_radius_m))
+    eta = veh.drivetrain_efficiency
+    if cfg.force_model == "clutch_torque":
+        ratio = float(np.median(veh.gear_ratios)) if veh.gear_ratios else 1.0
+        s_f = noise("clutch_torque") * ratio * veh.final_drive_ratio * eta / veh.wheel_radius_m
+    elif cfg.force_model == "engine_power":
+        s_f = (
+            math.hypot(
+                OMEGA_NOMINAL_RAD_S * noise("engine_torque"),
+                TORQUE_NOMINAL_NM * noise("engine_speed"),
+            )
+            * eta
+            / V_NOMINAL_MPS
+        )
+    else:
+        ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
+        s_f = noise("motor_torque") * ratio * eta / veh.wheel_radius_m
+    s_b = math.hypot(s_f * gain, m_rot * s_v * dgain)
+    return [0.0, float(s_acc), float(s_drag), float(s_b) if s_b > 0 else B_FALLBACK_STD]

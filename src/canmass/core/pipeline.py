@@ -29,8 +29,8 @@ from canmass.core import filter as lowpass
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
-from canmass.core.noise import NoiseMeter
-from canmass.core.regress import Regressor, RegressState, rotating_mass
+from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std
+from canmass.core.regress import Regressor, RegressState
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
 
@@ -39,10 +39,6 @@ OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure"})
 STATE_VERSION = 1
 #: Frames stamped beyond this (s, absolute) are dropped as ``bad_timestamp`` (ticks are int64).
 MAX_TIMESTAMP_S = 1e12
-#: Operating point at which the raw noise stds are propagated to the columns.
-V_NOMINAL_MPS = 20.0
-OMEGA_NOMINAL_RAD_S = 2500 * 2 * math.pi / 60
-TORQUE_NOMINAL_NM = 100.0
 
 
 @dataclass
@@ -74,65 +70,6 @@ def used_roles(cfg: Config) -> list[str]:
     if all(cfg.has(w) for w in WHEEL_ROLES):
         roles.update(WHEEL_ROLES)
     return sorted(r for r in roles if cfg.has(r))
-
-
-#: Roles whose raw noise std is measured online (:mod:`canmass.core.noise`) and replaces the
-#: config's ``noise_std`` in the TLS column scaling once enough samples are in.
-MEASURED_NOISE_ROLES = (
-    "acceleration",
-    "vehicle_speed",
-    "clutch_torque",
-    "engine_torque",
-    "engine_speed",
-    "motor_torque",
-)
-
-
-def column_noise_std(
-    cfg: Config, sos: np.ndarray, raw: dict[str, float] | None = None
-) -> list[float]:
-    """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact).
-
-    Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
-    force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
-    and scaled by the filter's noise gain √Σh²; the a_x in ``m_rot·a_x`` is a difference
-    quotient of v, with its own gain.
-    """
-    veh = cfg.vehicle
-    gain = lowpass.noise_gain(sos)
-    dgain = lowpass.derivative_noise_gain(sos, cfg.rate_hz)
-    rho = cfg.environment.air_pressure_pa / (287.1 * cfg.environment.air_temperature_k)
-    given = raw or {}
-
-    def noise(role: str) -> float:
-        return given.get(role, cfg.noise(role))
-
-    s_v = noise("vehicle_speed")
-    s_acc = noise("acceleration") * gain
-    s_drag = rho * veh.frontal_area_m2 * V_NOMINAL_MPS * s_v * gain  # d(ρ/2 A v²)/dv · σ_v
-    if veh.gear_inertia_kgm2:
-        inertia = float(np.median(veh.gear_inertia_kgm2))
-    else:
-        inertia = veh.rotating_inertia_kgm2
-    m_rot = float(rotating_mass(inertia, veh.wheel_radius_m))
-    eta = veh.drivetrain_efficiency
-    if cfg.force_model == "clutch_torque":
-        ratio = float(np.median(veh.gear_ratios)) if veh.gear_ratios else 1.0
-        s_f = noise("clutch_torque") * ratio * veh.final_drive_ratio * eta / veh.wheel_radius_m
-    elif cfg.force_model == "engine_power":
-        s_f = (
-            math.hypot(
-                OMEGA_NOMINAL_RAD_S * noise("engine_torque"),
-                TORQUE_NOMINAL_NM * noise("engine_speed"),
-            )
-            * eta
-            / V_NOMINAL_MPS
-        )
-    else:
-        ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
-        s_f = noise("motor_torque") * ratio * eta / veh.wheel_radius_m
-    s_b = math.hypot(s_f * gain, m_rot * s_v * dgain)
-    return [0.0, float(s_acc), float(s_drag), float(s_b)]
 
 
 class Pipeline:
@@ -185,7 +122,11 @@ class Pipeline:
         self._hot = {fid: (sl.ts, sl.data, sl.plan.extended) for fid, sl in self._slots.items()}
 
         self.sos = lowpass.design(cfg.filter, self.rate)
-        self.noise_std = column_noise_std(cfg, self.sos)
+        self._gains = (
+            lowpass.noise_gain(self.sos),
+            lowpass.derivative_noise_gain(self.sos, self.rate),
+        )
+        self.noise_std = column_noise_std(cfg, self._gains)
         # online noise measurement: (slot id, value column) -> meter index, per measured role
         self._noise_roles = [
             r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col and cfg.noise(r) > 0
@@ -387,7 +328,7 @@ class Pipeline:
             s = self.noise.std(jm)
             if s is not None:
                 raw[role] = s
-        return column_noise_std(self.cfg, self.sos, raw) if raw else None
+        return column_noise_std(self.cfg, self._gains, raw) if raw else None
 
     def measured_raw_noise(self) -> dict[str, float | None]:
         """The raw noise std measured so far per measured role (None: not enough samples)."""
