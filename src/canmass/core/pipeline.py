@@ -161,7 +161,7 @@ class Pipeline:
 
             estimator = make_estimator(cfg, self.noise_std, self.method)
         self.estimator = estimator
-        self._attach_noise()
+        self._attach_estimator()
 
         self.counters: dict[str, int] = {
             "frames": 0,
@@ -314,20 +314,18 @@ class Pipeline:
             mass_prior_kg=veh.mass_prior_kg,
             rows_hz=self.cfg.rows_hz,
         )
-        self._attach_noise()
+        self._attach_estimator()
 
-    def _attach_noise(self) -> None:
+    def _attach_estimator(self) -> None:
+        """Connect the estimator's optional hooks: the noise meter and standstill notices."""
         if hasattr(self.estimator, "noise_source"):
             self.estimator.noise_source = self.measured_noise_std
+        self._note_stop = getattr(self.estimator, "note_stop", None)
 
     def measured_noise_std(self, t: float) -> list[float] | None:
         """Column noise stds with the raw stds measured up to data time ``t`` (None: none yet)."""
         self.noise.advance(t)
-        raw = {}
-        for jm, role in enumerate(self._noise_roles):
-            s = self.noise.std(jm)
-            if s is not None:
-                raw[role] = s
+        raw = {role: s for role, s in self.measured_raw_noise().items() if s is not None}
         return column_noise_std(self.cfg, self._gains, raw) if raw else None
 
     def measured_raw_noise(self) -> dict[str, float | None]:
@@ -404,9 +402,8 @@ class Pipeline:
         self._align.reset()
         self.noise.break_chain()
         self._gstate.still_ticks = 0
-        note_stop = getattr(self.estimator, "note_stop", None)
-        if note_stop is not None and self.first_data_ts is not None:
-            note_stop(ts)  # a gap: the vehicle may have been loaded meanwhile
+        if self._note_stop is not None and self.first_data_ts is not None:
+            self._note_stop(ts)  # a gap: the vehicle may have been loaded meanwhile
         self._rstate.reset()
         self._fstate.reset()
         self._ring.clear()
@@ -534,10 +531,9 @@ class Pipeline:
             filtered = np.concatenate([head, lowpass.run(self._fstate, ch[i0:])])
         else:
             filtered = lowpass.run(self._fstate, ch)
-        note_stop = getattr(self.estimator, "note_stop", None)
-        if note_stop is not None:
+        if self._note_stop is not None:
             for ts in self._gate.standstills(self._gstate, t, filtered):
-                note_stop(ts)
+                self._note_stop(ts)
         tr, A, B = self._gate.run(self._gstate, k, t, filtered, ev)
         self._update(tr, A, B)
 
