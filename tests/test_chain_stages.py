@@ -321,7 +321,12 @@ def test_gate_startup_and_thresholds() -> None:
 
 def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
     s = GateSettings(
-        startup_s=0, dilate_s=0.1, shift_dilate_s=0, slip_max=0.05, lat_accel_max_mps2=0.6
+        startup_s=0,
+        dilate_s=0.1,
+        corner_dilate_s=0.1,
+        shift_dilate_s=0,
+        slip_max=0.05,
+        lat_accel_max_mps2=0.6,
     )
     gate = Gate(s, 100, 10, driven_axle="front", track_width_m=1.6, wheels=True)
     f = _filtered(300)
@@ -333,6 +338,25 @@ def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
         k for k in range(0, 300, 10) if not (100 <= k <= 110 or 200 <= k <= 210)
     ]
     assert st.excluded_by == {"slip": 1, "cornering": 1}
+
+
+def test_gate_cornering_has_its_own_dilation() -> None:
+    """Cornering alone is dilated by ``corner_dilate_s`` (default 0: tested on filtered wheel
+    speeds); a tick that is cornering *and* braking keeps the full ``dilate_s``."""
+    f = _filtered(400)
+    f[200:203, CH["rl"]] = 19.9  # a_y = 1.25 m/s² on ticks 200..202
+    f[300, CH["rl"]] = 19.9
+    ev = np.zeros(400, np.uint8)
+    ev[300] = EV_BRAKE
+    for corner_dilate, corner_rows in ((0.0, range(200, 203)), (0.3, range(200, 233))):
+        s = GateSettings(startup_s=0, dilate_s=0.5, shift_dilate_s=0, corner_dilate_s=corner_dilate)
+        gate = Gate(s, 100, 10, driven_axle="front", track_width_m=1.6, wheels=True)
+        for block in (400, 7):
+            rows, st = _run_gate(gate, f, ev, block=block)
+            assert rows.tolist() == [
+                k for k in range(0, 400, 10) if k not in corner_rows and not 300 <= k <= 350
+            ], (corner_dilate, block)
+            assert st.excluded_by == {"cornering": 2, "brake": 1}
 
 
 def test_overrun_torque_divides_by_the_efficiency() -> None:

@@ -156,6 +156,12 @@ class GateSettings:
     #: still gets ``dilate_s`` after it. Raise it for a gear signal that is not in step with
     #: the engaged ratio (e.g. a dual-clutch handover reported late).
     shift_dilate_s: float = 0.0
+    #: dilation of a cornering event instead of ``dilate_s``. 0 by default: the cornering test
+    #: runs on the *filtered* wheel speeds, so when it passes a row the filter's tail of the
+    #: curve is already in what it tested (the cornering force, ~m·a_y²/(C·g), is a few N at
+    #: the limit); a settling dilation would only repeat it, and with noisy wheel speeds every
+    #: noise spike above the limit would cost ``dilate_s`` of rows.
+    corner_dilate_s: float = 0.0
 
 
 @dataclass(frozen=True)

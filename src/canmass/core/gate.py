@@ -5,7 +5,10 @@ wheels' slip is below s_max and the lateral acceleration from the left/right whe
 difference (a_y ≈ v·(v_r − v_l)/track) is below its limit, and when no excluded *event* is near:
 braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
 speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
-is extended by ``dilate_s`` after it (filter settling); a gear change additionally excludes
+is extended by ``dilate_s`` after it (filter settling), except cornering, extended by
+``corner_dilate_s`` (default 0): it is tested on the filtered wheel speeds, so the rows it passes
+already carry the filter's tail of the curve in what was tested, and its force (∝ a_y²) is small
+at the limit. A gear change additionally excludes
 ``shift_dilate_s`` before and after it (default 0: B is formed per tick from the reported gear's
 ratio and inertia before the filter, so a shift keeps the per-tick model; only a gear signal out
 of step with the engaged ratio needs more). The start of data (or of a new segment after a gap)
@@ -77,6 +80,7 @@ class Gate:
         self.rate_hz = rate_hz
         self.every = downsample.step(rate_hz, rows_hz)
         self.dilate = round(settings.dilate_s * rate_hz)
+        self.corner_dilate = round(settings.corner_dilate_s * rate_hz)
         self.shift = round(settings.shift_dilate_s * rate_hz)
         self.startup = round(settings.startup_s * rate_hz)
         self.track = track_width_m
@@ -139,6 +143,8 @@ class Gate:
         rows = downsample.row_mask(k, self.every)
         if ev.any():
             horizon = np.where(ev != 0, k + self.dilate, -(2**62))
+            if self.corner_dilate != self.dilate:  # cornering alone: its own dilation
+                horizon = np.where(ev == EV_CORNER, k + self.corner_dilate, horizon)
             if any_shift:
                 horizon = np.where(shift, k + self.shift + self.dilate, horizon)
             running = np.maximum.accumulate(np.concatenate(([state.until], horizon)))[1:]

@@ -69,6 +69,8 @@ gate:                              # paper IV-C driving-state observer, plus cor
   startup_s: 2.0
   shift_dilate_s: 0.0             # B is formed per tick: a shift keeps the model; >0 if the
                                    # gear signal is not in step with the engaged ratio
+  corner_dilate_s: 0.0            # cornering is tested on the filtered wheel speeds: no
+                                   # settling dilation needed after it
 
 estimator:
   method: tls                      # tls | rls
