@@ -1002,8 +1002,7 @@ def default_noise_std(cfg: Config) -> tuple[float, float, float, float]:
     from canmass.core import filter as lowpass
     from canmass.core.noise import column_noise_std
 
-    sos = lowpass.design(cfg.filter, cfg.rate_hz)
-    gains = (lowpass.noise_gain(sos), lowpass.derivative_noise_gain(sos, cfg.rate_hz))
+    gains = lowpass.noise_gains(lowpass.design(cfg.filter, cfg.rate_hz), cfg.rate_hz)
     return tuple(column_noise_std(cfg, gains))  # type: ignore[return-value]
 
 

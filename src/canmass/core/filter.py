@@ -40,6 +40,12 @@ def derivative_noise_gain(sos: np.ndarray, rate_hz: float) -> float:
     return float(np.sqrt(np.sum(d * d)))
 
 
+def noise_gains(sos: np.ndarray, rate_hz: float) -> tuple[float, float]:
+    """``(noise_gain, derivative_noise_gain)``: what the column noise model needs
+    (:func:`canmass.core.noise.column_noise_std`)."""
+    return noise_gain(sos), derivative_noise_gain(sos, rate_hz)
+
+
 def settling_time(sos: np.ndarray, rate_hz: float, tol: float = 0.01) -> float:
     """Time (s) after the end of a step until the filter's output stays within ``tol`` of the
     step: how long an excluded event (a brake application, an open clutch) keeps leaking into

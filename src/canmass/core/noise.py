@@ -163,9 +163,8 @@ def column_noise_std(
     Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
     force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
     and scaled by the filter's ``gains``: the white-noise gain √Σh² and that of the difference
-    quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gain` and
-    :func:`~canmass.core.filter.derivative_noise_gain`. TLS needs a positive std on ``B``: a
-    config whose force signals have no noise gets ``B_FALLBACK_STD``.
+    quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gains`. TLS needs a
+    positive std on ``B``: a config whose force signals have no noise gets ``B_FALLBACK_STD``.
     """
     veh = cfg.vehicle
     gain, dgain = gains

@@ -122,10 +122,7 @@ class Pipeline:
         self._hot = {fid: (sl.ts, sl.data, sl.plan.extended) for fid, sl in self._slots.items()}
 
         self.sos = lowpass.design(cfg.filter, self.rate)
-        self._gains = (
-            lowpass.noise_gain(self.sos),
-            lowpass.derivative_noise_gain(self.sos, self.rate),
-        )
+        self._gains = lowpass.noise_gains(self.sos, self.rate)
         self.noise_std = column_noise_std(cfg, self._gains)
         # online noise measurement: (slot id, value column) -> meter index, per measured role
         self._noise_roles = [
@@ -136,7 +133,7 @@ class Pipeline:
         for jm, role in enumerate(self._noise_roles):
             col = self._col[(role, 0)]
             for fid, sl in self._slots.items():
-                members = [c for c in sl.cols if c >= 0]
+                members = groups[sl.group]  # the aligner columns of the slot's decoded values
                 if col in members:
                     self._noise_taps.setdefault(fid, []).append((members.index(col), jm))
         self._regress = Regressor(cfg)

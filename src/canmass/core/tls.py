@@ -454,9 +454,7 @@ class IncrementalTLS:
             self.weight += k
         self.R = _qr_r(np.vstack([old, z]), self.n_inputs + 1)
         self.n_rows += k
-        self._cache = None
-        self._cache_err = None
-        self._x = None
+        self._invalidate()
 
     def rescale(self, noise_std: Sequence[float]) -> None:
         """Change the columns' noise stds, keeping every row seen: ``R ← R·diag(σ_old/σ_new)``.
@@ -470,6 +468,10 @@ class IncrementalTLS:
         perm = self.cols.perm
         self.R = self.R * (self.cols.scale[perm] / new.scale[perm])[None, :]
         self.cols = new
+        self._invalidate()
+
+    def _invalidate(self) -> None:
+        """The factor changed: drop the cached solution."""
         self._cache = None
         self._cache_err = None
         self._x = None
