@@ -144,6 +144,39 @@ def _run(task: Task) -> list[RunResult]:
     return out
 
 
+def _seeds(args: argparse.Namespace) -> range:
+    return range(args.first_seed, args.first_seed + args.seeds)
+
+
+def _grid(
+    args: argparse.Namespace,
+    methods: tuple[str, ...],
+    seeds: range,
+    noises: tuple[float, ...] = NOISES,
+    **kw,
+) -> list[Task]:
+    """Profiles × noises × masses × seeds (``--profile``/``--noise`` narrow them)."""
+    return [
+        Task(m, p, nz, s, args.duration, methods, **kw)
+        for p in (args.profile or PROFILES)
+        for nz in (args.noise or noises)
+        for m in MASSES
+        for s in seeds
+    ]
+
+
+def _map(fn, tasks: list, jobs: int) -> list:
+    """``fn`` over ``tasks`` in ``jobs`` forked processes, in task order, with a progress count."""
+    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
+    out = []
+    with ctx.Pool(jobs) as pool:
+        for i, res in enumerate(pool.imap(fn, tasks), start=1):
+            out.append(res)
+            print(f"\r{i}/{len(tasks)} drives", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    return out
+
+
 # ------------------------------------------------------------------------------------ metrics
 
 
@@ -307,22 +340,9 @@ def attribute(args: argparse.Namespace) -> int:
         ("all", DISTURBANCES),
     ]
     seeds = range(1, min(args.seeds, 3) + 1)
-    tasks = [
-        Task(m, p, nz, s, args.duration, ("tls",), disturbances=d)
-        for _, d in cases
-        for p in (args.profile or PROFILES)
-        for nz in (args.noise or (1.0,))
-        for m in MASSES
-        for s in seeds
-    ]
+    tasks = [t for _, d in cases for t in _grid(args, ("tls",), seeds, (1.0,), disturbances=d)]
     wall0 = time.perf_counter()
-    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
-    results: list[RunResult] = []
-    with ctx.Pool(args.jobs) as pool:
-        for i, res in enumerate(pool.imap_unordered(_run, tasks), start=1):
-            results.extend(res)
-            print(f"\r{i}/{len(tasks)} drives", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    results = [r for res in _map(_run, tasks, args.jobs) for r in res]
     print(
         f"bench_accuracy --attribute: {len(seeds)} seeds x {len(MASSES)} masses x "
         f"{len(args.profile or PROFILES)} profiles per case, TLS, {args.duration:g} s, "
@@ -397,16 +417,7 @@ def _project(task: Task) -> tuple[Task, float, dict[str, float]]:
 
 def project(args: argparse.Namespace) -> int:
     """``--project``: which unmodelled force costs how much mass error, per drive of the grid."""
-    tasks = [
-        Task(m, p, nz, s, args.duration, ("tls",))
-        for p in (args.profile or PROFILES)
-        for nz in (args.noise or NOISES)
-        for m in MASSES
-        for s in range(args.first_seed, args.first_seed + args.seeds)
-    ]
-    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
-    with ctx.Pool(args.jobs) as pool:
-        res = list(pool.imap(_project, tasks))
+    res = _map(_project, _grid(args, ("tls",), _seeds(args)), args.jobs)
     print(
         "bench_accuracy --project: mass error % each unmodelled force causes at the used rows "
         "(projection of the filtered true force), and the final TLS error"
@@ -476,13 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     dist = None
     if args.disturbances is not None:
         dist = tuple(x for x in args.disturbances.split(",") if x and x != "none")
-    tasks = [
-        Task(m, p, nz, s, args.duration, ("tls", "rls"), variant=args.variant, disturbances=dist)
-        for p in (args.profile or PROFILES)
-        for nz in (args.noise or NOISES)
-        for m in MASSES
-        for s in range(args.first_seed, args.first_seed + args.seeds)
-    ]
+    tasks = _grid(args, ("tls", "rls"), _seeds(args), variant=args.variant, disturbances=dist)
     lc_tasks = (
         []
         if args.no_load_change
@@ -493,16 +498,7 @@ def main(argv: list[str] | None = None) -> int:
         ]
     )
     wall0 = time.perf_counter()
-    results: list[RunResult] = []
-    done = 0
-    total = len(tasks) + len(lc_tasks)
-    ctx = mp.get_context("fork") if sys.platform != "win32" else mp.get_context()
-    with ctx.Pool(args.jobs) as pool:
-        for res in pool.imap_unordered(_run, lc_tasks + tasks):
-            results.extend(res)
-            done += 1
-            print(f"\r{done}/{total} drives", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    results = [r for res in _map(_run, lc_tasks + tasks, args.jobs) for r in res]
     wall = time.perf_counter() - wall0
 
     grid: dict[str, list[RunResult]] = {}
