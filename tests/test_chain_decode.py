@@ -357,6 +357,28 @@ def test_bad_frames_are_counted_and_skipped(default) -> None:
     assert p._align.last_value[p._col[("vehicle_speed", 0)]] == pytest.approx(50 / 3.6)
 
 
+def test_non_bool_extended_flag_takes_the_normal_path(default) -> None:
+    """A reader that gives ``is_extended_id`` as numpy.bool_ or 0/1: the frame is decoded like any
+    other, and its timestamp is still checked (a NaN one is dropped, not buffered)."""
+    cfg, db = default
+    p = Pipeline(cfg, db, estimator=OlsStandIn())
+    good = {"VehicleSpeed": 50.0, "LongAccel": 0.1, "LatAccel": 0, "DynamicsCounter": 0}
+    frames = [_msg(db, "VehicleDynamics", good, t) for t in (1.00, 1.01, 1.02, 1.03)]
+    frames[1].is_extended_id = np.bool_(False)
+    frames[2].is_extended_id = 0
+    frames[3].is_extended_id = np.bool_(False)
+    frames[3].timestamp = float("nan")
+    frames.append(
+        can.Message(timestamp=1.04, arbitration_id=0x130, data=bytes(8), is_extended_id=np.bool_(1))
+    )
+    p.feed(frames)
+    p.finish()
+    c = p.counters
+    assert c["decoded"] == 3
+    assert c["bad_timestamp"] == 1
+    assert c["wrong_format"] == 1
+
+
 def test_can_filters_cover_exactly_the_used_inputs(default) -> None:
     cfg, db = default
     p = Pipeline(cfg, db, estimator=OlsStandIn())

@@ -218,10 +218,9 @@ class Pipeline:
                 else:
                     n_unknown += 1
                 continue
-            if m.is_error_frame or m.is_remote_frame or m.is_extended_id is not h[2]:
-                self._pending = pend
-                self._reject(m, h[2])
-                pend = self._pending
+            if (
+                m.is_error_frame or m.is_remote_frame or m.is_extended_id is not h[2]
+            ) and self._reject(m, h[2]):
                 continue
             ts = m.timestamp
             # written so that a NaN timestamp also takes the rare path
@@ -251,8 +250,11 @@ class Pipeline:
             self.last_data_ts = last
         return out
 
-    def _reject(self, m: FrameLike, extended: bool) -> None:
-        """The rare path of ``feed`` for a configured id: error, remote or wrong-format frames."""
+    def _reject(self, m: FrameLike, extended: bool) -> bool:
+        """The rare path of ``feed`` for a configured id: count and drop error, remote and
+        wrong-format frames (True). An ``is_extended_id`` of the right truth value that is not a
+        ``bool`` (``numpy.bool_``, 0/1 from a custom reader) is not a reject (False): the frame
+        takes the normal path, timestamp checks included."""
         c = self.counters
         if m.is_error_frame:
             c["error"] += 1
@@ -260,11 +262,9 @@ class Pipeline:
             c["remote"] += 1
         elif bool(m.is_extended_id) != extended:
             c["wrong_format"] += 1
-        else:  # an is_extended_id that is truthy but not a bool: accept the frame
-            h = self._hot[m.arbitration_id]
-            h[0].append(m.timestamp)
-            h[1].append(m.data)
-            self._pending += 1
+        else:
+            return False
+        return True
 
     def poll(self, now: float) -> Estimate:
         """The estimate at ``now`` (frames' time base); ``STALE`` when inputs timed out."""
