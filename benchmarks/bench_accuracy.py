@@ -31,7 +31,6 @@ MASSES = (2038.0, 2340.0)
 PROFILES = ("low", "high")
 NOISES = (1.0, 3.0)
 MARKS = (100, 200, 300, 600)
-BATCH = 4096
 #: Simulator variants (diagnosis only; the goals are about ``physics``): constant-eta drops the
 #: power-flow direction of the drivetrain losses, clean drops wind, bends and wheel spin.
 VARIANTS: dict[str, dict] = {
@@ -102,10 +101,10 @@ def _simulate(task: Task):
 
 
 def _replay(pipe, frames: list) -> list:
-    """Feed ``frames`` to ``pipe`` in BATCH-sized calls (as ``canmass replay``); all estimates."""
-    ests = []
-    for i in range(0, len(frames), BATCH):
-        ests.extend(pipe.feed(frames[i : i + BATCH]))
+    """Feed ``frames`` to ``pipe`` as ``canmass replay`` does; all estimates."""
+    from canmass.core.pipeline import feed_batches
+
+    ests = list(feed_batches(pipe, frames))
     ests.extend(pipe.finish())
     return ests
 

@@ -37,7 +37,7 @@ from canmass.dbc import load_config_dbc
 from canmass.shell.bus import ManagedBus
 from canmass.shell.daemon import Daemon, DaemonOptions
 from canmass.shell.output import OutputCodec
-from canmass.sim.simulate import simulate
+from canmass.sim.scenario import simulate
 
 BUS_BITRATE = 1_000_000
 BITS_PER_FRAME = 125  # 8-byte standard frame: 111 bits + typical bit stuffing

@@ -17,7 +17,6 @@ One run, ratios measured in the same run (no absolute thresholds):
 from __future__ import annotations
 
 import argparse
-import itertools
 import subprocess
 import sys
 import tempfile
@@ -57,17 +56,12 @@ def baseline(path: Path, db, ids: frozenset[int]) -> int:
 
 def replay(path: Path, cfg, db) -> int:
     """What ``canmass replay`` does per frame (config and DBC already loaded)."""
-    from canmass.cli.replay import BATCH
-    from canmass.core.pipeline import Pipeline
+    from canmass.core.pipeline import Pipeline, feed_batches
     from canmass.shell.logs import TolerantLog
 
     pipe = Pipeline(cfg, db)
-    frames = iter(TolerantLog(path))
-    while True:
-        before = pipe.counters["frames"]
-        pipe.feed(itertools.islice(frames, BATCH))
-        if pipe.counters["frames"] - before < BATCH:
-            break
+    for _ in feed_batches(pipe, TolerantLog(path)):
+        pass
     pipe.finish()
     return pipe.counters["decoded"]
 

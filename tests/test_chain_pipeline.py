@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from canmass.config import load_config
-from canmass.core.pipeline import Pipeline
+from canmass.core.pipeline import Pipeline, feed_batches
 from canmass.core.types import Status
 from canmass.dbc import load_dbc
 from canmass.shell.vehicle import open_pipeline
@@ -78,6 +78,24 @@ def test_batching_does_not_change_the_result(default, drive) -> None:
         results.append([(e.t, e.mass_kg, e.status) for e in out + final])
     for r in results[1:]:
         assert r == results[0]
+
+
+def test_feed_batches_is_the_plain_loop(default, drive) -> None:
+    """The loop replay, demo and the benchmarks share: same estimates as feeding by hand, every
+    frame consumed from a one-shot iterator, the callback once per full batch."""
+    cfg, db = default
+    _, msgs = drive
+    msgs = msgs[: len(msgs) // 3]
+    out, final = _run(Pipeline(cfg, db), msgs, 4096)
+    pipe = Pipeline(cfg, db)
+    calls: list[int] = []
+    got = list(feed_batches(pipe, iter(msgs), 4096, lambda: calls.append(1)))
+    got += pipe.finish()
+    assert [(e.t, e.mass_kg, e.status) for e in got] == [
+        (e.t, e.mass_kg, e.status) for e in out + final
+    ]
+    assert pipe.counters["frames"] == len(msgs)
+    assert len(calls) == len(msgs) // 4096
 
 
 def test_stale_input_marks_boundaries_and_poll(default, drive) -> None:

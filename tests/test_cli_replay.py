@@ -138,10 +138,10 @@ def test_console_script_has_no_traceback_on_a_binary_garbage_log(tmp_path) -> No
 
 
 def test_progress_bar_only_on_a_terminal(synth_log, tmp_path, monkeypatch, capsys) -> None:
-    import canmass.cli.replay as replay
+    import canmass.core.pipeline as pipeline
     from canmass.cli.progress import Progress
 
-    monkeypatch.setattr(replay, "BATCH", 2000)
+    monkeypatch.setattr(pipeline, "FEED_BATCH", 2000)
     monkeypatch.setattr(Progress, "min_interval_s", 0.0)
     path, _ = synth_log
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
@@ -151,3 +151,15 @@ def test_progress_bar_only_on_a_terminal(synth_log, tmp_path, monkeypatch, capsy
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
     assert main(["replay", str(path), "--jsonl", str(tmp_path / "o")]) == 0
     assert "\r[" not in capsys.readouterr().err
+
+
+def test_cli_parser_does_not_load_the_simulator() -> None:
+    """Every command's parser is built at start-up: it must not pull in scipy or the simulator
+    (``canmass --help`` took ~1 s when it did; the commands import what they need in ``main``)."""
+    code = (
+        "import sys; from canmass.cli import build_parser; build_parser(); "
+        "heavy = ('scipy', 'canmass.sim.physics', 'matplotlib'); "
+        "print(sorted(m for m in heavy if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -194,7 +194,7 @@ def test_cli_simulate(tmp_path: Path, capsys) -> None:
 def test_roles_sharing_a_signal_are_warned_about(tmp_path: Path) -> None:
     import yaml
 
-    from canmass.sim.simulate import shared_signal_warnings
+    from canmass.sim.scenario import shared_signal_warnings
 
     doc = yaml.safe_load((ROOT / "config" / "canmass.yaml").read_text())
     doc["dbc"] = str(ROOT / "dbc" / "canmass.dbc")

@@ -17,7 +17,7 @@ import pytest
 from canmass.config import load_config
 from canmass.core.pipeline import Pipeline, used_roles
 from canmass.dbc import load_dbc
-from canmass.sim.simulate import simulate
+from canmass.sim.scenario import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 #: example → simulated total mass (kg), inside each car's plausible range

@@ -18,9 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from canmass.cli.progress import Progress
-from canmass.sim import PROFILES, mass_at
+from canmass.sim.profiles import PROFILES
 
-BATCH = 4096
 STATUS_COLORS = {
     "NO_DATA": "#d9d9d9",
     "CONVERGING": "#fde8b5",
@@ -138,21 +137,17 @@ def main(args: argparse.Namespace) -> int:
 
 
 def replay(pipe: Any, frames: Any, progress: Progress | None = None) -> list:
-    """Feed frames through ``pipe`` in batches (as ``canmass replay``); all estimates."""
-    out: list = []
-    batch: list = []
+    """Feed frames through ``pipe`` as ``canmass replay`` does; all estimates."""
+    from canmass.core.pipeline import feed_batches
+
     frac = getattr(frames, "progress", None)
-    for m in frames:
-        batch.append(m)
-        if len(batch) >= BATCH:
-            out.extend(pipe.feed(batch))
-            batch = []
-            if progress is not None and frac is not None:
-                p = frac()
-                if p is not None:
-                    progress.show(p)
-    if batch:
-        out.extend(pipe.feed(batch))
+
+    def show() -> None:
+        p = frac() if progress is not None and frac is not None else None
+        if p is not None:
+            progress.show(p)
+
+    out = list(feed_batches(pipe, frames, after_batch=show))
     out.extend(pipe.finish())
     if progress is not None:
         progress.show(1.0)
@@ -162,6 +157,8 @@ def replay(pipe: Any, frames: Any, progress: Progress | None = None) -> list:
 
 def table(rows: list[tuple[float, float, float, str]], truth: dict) -> str:
     """Convergence table: a row at a few times of the drive and the final estimate."""
+    from canmass.sim import mass_at
+
     if not rows:
         return "no estimates"
     duration = float(truth["duration_s"])
@@ -191,6 +188,8 @@ def plot(rows: list[tuple[float, float, float, str]], sim: Any, png: Path, metho
     import matplotlib.pyplot as plt
     import numpy as np
     from matplotlib.patches import Patch
+
+    from canmass.sim import mass_at
 
     t = np.array([r[0] for r in rows])
     m = np.array([r[1] for r in rows])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import itertools
 import json
 import math
 import sys
@@ -19,9 +18,6 @@ from pathlib import Path
 from typing import IO, Any
 
 from canmass.cli.progress import Progress
-
-#: Frames handed to the pipeline per ``feed`` call.
-BATCH = 4096
 
 
 def add_parser(subparsers: Any) -> None:
@@ -49,6 +45,7 @@ def _fail(msg: str) -> int:
 
 def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError
+    from canmass.core.pipeline import feed_batches
     from canmass.dbc import DbcError
     from canmass.shell.logs import LogError, TolerantLog
     from canmass.shell.vehicle import open_pipeline
@@ -99,14 +96,10 @@ def main(args: argparse.Namespace) -> int:
         series.append((est.t, est.mass_kg, est.mass_std_kg, est.status.name))
 
     try:
-        frames = iter(log)
-        while True:
-            before = pipe.counters["frames"]
-            for est in pipe.feed(itertools.islice(frames, BATCH)):
-                emit(est)
-            if pipe.counters["frames"] - before < BATCH:
-                break
-            progress.show(log.progress(), pipe.last_data_ts)
+        for est in feed_batches(
+            pipe, log, after_batch=lambda: progress.show(log.progress(), pipe.last_data_ts)
+        ):
+            emit(est)
         progress.close()
         final = pipe.finish()
         if pipe.counters["decoded"] == 0:

@@ -8,7 +8,7 @@ import time
 
 from canmass.config import ConfigError, load_config
 from canmass.dbc import DbcError, load_dbc
-from canmass.sim import PROFILES, parse_load_change, resolve_load_changes, simulate
+from canmass.sim.profiles import PROFILES
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     def fail(msg: str) -> int:
         print(f"canmass simulate: {msg}", file=sys.stderr)
         return 2
+
+    from canmass.sim import parse_load_change, resolve_load_changes, simulate
 
     if not args.mass > 0:
         return fail(f"--mass: must be > 0, got {args.mass:g}")

@@ -16,8 +16,9 @@ as ``STALE`` (at most ``max_gap_estimates`` of them; longer gaps skip the rest).
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,6 +40,8 @@ OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure"})
 STATE_VERSION = 1
 #: Frames stamped beyond this (s, absolute) are dropped as ``bad_timestamp`` (ticks are int64).
 MAX_TIMESTAMP_S = 1e12
+#: Frames per ``Pipeline.feed`` call in :func:`feed_batches` (replay, demo, benchmarks).
+FEED_BATCH = 4096
 
 
 @dataclass
@@ -539,3 +542,25 @@ class Pipeline:
         self.counters["rows_used"] = self._gstate.rows_used
         if len(t):
             self.estimator.update(t, A, B)
+
+
+def feed_batches(
+    pipe: Pipeline,
+    frames: Iterable[FrameLike],
+    batch: int | None = None,
+    after_batch: Callable[[], None] | None = None,
+) -> Iterator[Estimate]:
+    """Feed ``frames`` (any iterable, consumed lazily) to ``pipe`` in calls of ``batch`` frames
+    (default ``FEED_BATCH``) and yield every estimate; ``after_batch()`` runs after each full
+    batch (a progress bar). The caller calls ``pipe.finish()``: replay, demo and the benchmarks
+    share this loop, so they see the same estimates for the same log."""
+    if batch is None:
+        batch = FEED_BATCH
+    it = iter(frames)
+    while True:
+        before = pipe.counters["frames"]
+        yield from pipe.feed(itertools.islice(it, batch))
+        if pipe.counters["frames"] - before < batch:
+            return
+        if after_batch is not None:
+            after_batch()
