@@ -33,6 +33,8 @@ signals:
   gear: {message: Gearbox, signal: Gear}
   vehicle_speed: {message: VehicleDynamics, signal: VehicleSpeed}
   acceleration: {message: VehicleDynamics, signal: LongAccel}
+  yaw_rate: {message: VehicleDynamics, signal: YawRate}   # the ESC's (offset-compensated):
+                                   # heading for the steady-wind model (estimator.wind_model)
   wheel_speed_fl: {message: WheelSpeeds, signal: WheelSpeedFL}
   wheel_speed_fr: {message: WheelSpeeds, signal: WheelSpeedFR}
   wheel_speed_rl: {message: WheelSpeeds, signal: WheelSpeedRL}
@@ -54,6 +56,7 @@ noise_std:                         # raw 1-sigma sensor noise, SI units: startin
   vehicle_speed: 0.05              # m/s
   acceleration: 0.05               # m/s^2
   wheel_speed: 0.05                # m/s
+  yaw_rate: 0.005                  # rad/s
 
 filter:                            # paper IV-B: 3rd-order Butterworth, 1 Hz pass / 10 Hz stop
   order: 3
@@ -79,6 +82,9 @@ estimator:
   outlier_band_sigma: 2.5
   outlier_passes: 5
   valid_rel_std: 0.01
+  wind_model: true                 # with yaw_rate: a steady wind of unknown speed and direction
+                                   # (2 more unknowns); needs a yaw rate whose offset is <= 0.1
+                                   # deg/s (ESC-compensated); false: the paper's model only
 
 output:
   message: MassEstimate

@@ -137,6 +137,7 @@ def frames(
                 "VehicleSpeed": float(v_kmh[i]),
                 "LongAccel": float(acc[i]),
                 "LatAccel": 0.0,
+                "YawRate": 0.0,  # a straight road
                 "DynamicsCounter": i % 16,
             },
             0.0003,

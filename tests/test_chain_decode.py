@@ -277,7 +277,7 @@ def test_unit_conversions_to_si(default) -> None:
     assert si(
         "vehicle_speed",
         "VehicleDynamics",
-        {"VehicleSpeed": 72.0, "LongAccel": 0, "LatAccel": 0, "DynamicsCounter": 0},
+        {"VehicleSpeed": 72.0, "LongAccel": 0, "LatAccel": 0, "YawRate": 0, "DynamicsCounter": 0},
     ) == (pytest.approx(20.0))
     assert si(
         "engine_speed",
@@ -305,7 +305,15 @@ def test_config_scale_offset_and_unit_apply_before_si(tmp_path, default) -> None
     mp = plan.messages[fid]
     msg = default[1].get_message_by_name("VehicleDynamics")
     data = bytearray(
-        msg.encode({"VehicleSpeed": 10.0, "LongAccel": 0, "LatAccel": 0, "DynamicsCounter": 0})
+        msg.encode(
+            {
+                "VehicleSpeed": 10.0,
+                "LongAccel": 0,
+                "LatAccel": 0,
+                "YawRate": 0,
+                "DynamicsCounter": 0,
+            }
+        )
     )
     blk = decode_block(mp, [0.0], [data])
     assert blk.values[0, j] == pytest.approx((10.0 * 2 + 1) * 0.44704)
@@ -325,7 +333,13 @@ def _msg(db, name: str, values: dict, ts: float, **kw) -> can.Message:
 def test_bad_frames_are_counted_and_skipped(default) -> None:
     cfg, db = default
     p = Pipeline(cfg, db, estimator=OlsStandIn())
-    good = {"VehicleSpeed": 50.0, "LongAccel": 0.1, "LatAccel": 0, "DynamicsCounter": 0}
+    good = {
+        "VehicleSpeed": 50.0,
+        "LongAccel": 0.1,
+        "LatAccel": 0,
+        "YawRate": 0,
+        "DynamicsCounter": 0,
+    }
     msgs = [
         _msg(db, "VehicleDynamics", good, 1.00),
         can.Message(timestamp=1.01, arbitration_id=0x130, data=b"\x01\x02", is_extended_id=False),
@@ -362,7 +376,13 @@ def test_non_bool_extended_flag_takes_the_normal_path(default) -> None:
     other, and its timestamp is still checked (a NaN one is dropped, not buffered)."""
     cfg, db = default
     p = Pipeline(cfg, db, estimator=OlsStandIn())
-    good = {"VehicleSpeed": 50.0, "LongAccel": 0.1, "LatAccel": 0, "DynamicsCounter": 0}
+    good = {
+        "VehicleSpeed": 50.0,
+        "LongAccel": 0.1,
+        "LatAccel": 0,
+        "YawRate": 0,
+        "DynamicsCounter": 0,
+    }
     frames = [_msg(db, "VehicleDynamics", good, t) for t in (1.00, 1.01, 1.02, 1.03)]
     frames[1].is_extended_id = np.bool_(False)
     frames[2].is_extended_id = 0

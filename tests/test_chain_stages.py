@@ -15,7 +15,6 @@ from canmass.core.align import AlignState, add_samples, align
 from canmass.core.gate import Gate, GateState
 from canmass.core.regress import (
     CH,
-    CHANNELS,
     EV_BRAKE,
     EV_SHIFT,
     Regressor,
@@ -138,6 +137,7 @@ def _roles(n: int, **kw) -> dict:
         "clutch_torque": np.full(n, 200.0),
         "gear": np.full(n, 3.0),
         "brake": np.zeros(n),
+        "yaw_rate": np.zeros(n),
     }
     base.update(kw)
     return base
@@ -246,7 +246,7 @@ def test_noise_gain_matches_monte_carlo() -> None:
 
 
 def _filtered(n: int, v: float = 20.0, acc: float = 0.5) -> np.ndarray:
-    f = np.zeros((n, len(CHANNELS)))
+    f = np.zeros((n, CH["wx"]))  # no wind model: the paper's channels
     f[:, CH["v"]] = v
     f[:, CH["acc"]] = acc
     f[:, CH["dvdt"]] = acc  # flat road
@@ -398,7 +398,7 @@ def test_gate_reports_each_standstill_once_whatever_the_blocks(block: int) -> No
         np.full(30, 5.0),
         np.zeros(250),
     ]
-    f = np.zeros((len(v), len(CHANNELS)))
+    f = np.zeros((len(v), CH["wx"]))
     f[:, CH["v"]] = v
     t = np.arange(len(v)) / 100
     gate = Gate(GateSettings(), 100, 10)

@@ -166,5 +166,5 @@ def test_force_signals_without_noise_do_not_break_tls(tmp_path) -> None:
     doc["noise_std"] = {"clutch_torque": 0.0, "vehicle_speed": 0.0}
     cfg = load_config(write_config(tmp_path, doc))
     pipe = Pipeline(cfg, load_dbc(cfg.dbc).db)
-    assert pipe.noise_std[3] == B_FALLBACK_STD
+    assert pipe.noise_std[-1] == B_FALLBACK_STD
     assert pipe.noise_std[2] == 0.0  # an input without noise is an exact column, as before

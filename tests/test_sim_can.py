@@ -71,7 +71,13 @@ def test_quantisation_like_cantools() -> None:
     for v, r in zip(vals, raw, strict=True):
         clipped = min(max(v, sig.minimum), sig.maximum)
         data = msg.encode(
-            {"VehicleSpeed": 0, "LongAccel": clipped, "LatAccel": 0, "DynamicsCounter": 0}
+            {
+                "VehicleSpeed": 0,
+                "LongAccel": clipped,
+                "LatAccel": 0,
+                "YawRate": 0,
+                "DynamicsCounter": 0,
+            }
         )
         assert msg.decode(data)["LongAccel"] == pytest.approx(r * sig.scale)
 

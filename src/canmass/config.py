@@ -35,6 +35,7 @@ ROLE_UNITS: dict[str, str] = {
     "brake": "1",
     "ambient_temperature": "K",
     "ambient_pressure": "Pa",
+    "yaw_rate": "rad/s",
 }
 WHEEL_ROLES = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 #: Roles that may be given as a list of sources (any non-zero source means "on").
@@ -58,6 +59,7 @@ DEFAULT_NOISE_STD: dict[str, float] = {
     "vehicle_speed": 0.05,
     "acceleration": 0.05,
     "wheel_speed": 0.05,
+    "yaw_rate": 0.005,
 }
 
 G = 9.80665
@@ -175,6 +177,9 @@ class EstimatorSettings:
     valid_rel_std: float = 0.01  #: VALID once mass_std_kg / mass_kg is below this
     min_updates: int = 4  #: batches before a solution is reported (VALID needs >= 15)
     load_change: bool = True
+    #: with a ``yaw_rate`` role: model a steady wind of unknown speed and direction (two more
+    #: columns, ``canmass.core.regress.wind_regressors``); off: the paper's model only
+    wind_model: bool = True
 
 
 @dataclass(frozen=True)
@@ -298,6 +303,14 @@ class _Reader:
             self.err(full, f"must be a list of numbers, got {v!r}")
             return ()
         return tuple(float(x) for x in v)
+
+    def flag(self, m: Mapping[str, Any], key: str, prefix: str, default: bool) -> bool:
+        """A true/false setting; anything else is an error naming the key."""
+        v = m.get(key, default)
+        if not isinstance(v, bool):
+            self.err(f"{prefix}.{key}", f"must be true or false, got {v!r}")
+            return default
+        return v
 
     def choice(
         self, m: Mapping[str, Any], key: str, prefix: str, choices: tuple[str, ...], default: str
@@ -523,6 +536,7 @@ def parse_config(data: Any, path: Path) -> Config:
         or ed.valid_rel_std,
         min_updates=int(r.number(e_m, "min_updates", "estimator", ed.min_updates, lo=1) or 1),
         load_change=bool(e_m.get("load_change", ed.load_change)),
+        wind_model=r.flag(e_m, "wind_model", "estimator", ed.wind_model),
     )
 
     o_m = r.mapping(top.get("output"), "output")

@@ -147,6 +147,9 @@ LOAD_PERSIST_MOVING = 9
 #: Batch residual scales remembered for the running band, and the minimum before it applies.
 LOAD_HISTORY = 60
 LOAD_HISTORY_MIN = 10
+#: The wind model's columns are used once the mass std with them is at most this multiple of the
+#: std without them (classical, the same rows): the heading has varied enough (see _solution).
+WIND_STD_RATIO_MAX = 1.5
 #: Bartlett bandwidth (s) of the batch-score covariance: batches whose mean row times are closer
 #: than this are correlated with weight 1 − Δt/bandwidth (see module doc).
 COV_BANDWIDTH_S = 30.0
@@ -277,34 +280,74 @@ class ScoreStats:
         return 0.0 if self.k_sq == 0 else self.k_sum**2 / self.k_sq
 
     def covariance(
-        self, x: np.ndarray, correction: np.ndarray, groups: bool = True
+        self,
+        x: np.ndarray,
+        correction: np.ndarray,
+        groups: bool = True,
+        keep: Sequence[int] | None = None,
     ) -> np.ndarray | None:
-        """Sandwich covariance of ``x`` or ``None`` with too few batches (K ≤ p + 1)."""
-        n = self.n
+        """Sandwich covariance of ``x`` or ``None`` with too few batches (K ≤ p + 1).
+
+        ``keep``: the covariance of the model with only these input columns (``x`` and
+        ``correction`` zero elsewhere; the result is zero outside their block): the batch
+        summaries of a column subset are sub-blocks of the full ones."""
+        n_full = self.n
+        if keep is None:
+            sel = list(range(n_full))
+            q, lq, m, ring, grp = self.Q, self.L, self.M, self.ring, self.groups
+        else:
+            sel = sorted(int(j) for j in keep)
+            cols = [0, *(1 + j for j in sel), *(n_full + 1 + j for j in sel)]
+            q = self.Q[sel][:, cols][:, :, sel][:, :, :, cols]
+            lq = self.L[sel][:, cols][:, :, sel][:, :, :, cols]
+            m = self.M[np.ix_(sel, sel)]
+            ring = [w[np.ix_(sel, cols)] for w in self.ring]
+            grp = [w[np.ix_(sel, cols)] for w in self.groups]
+            x = np.asarray(x)[sel]
+            correction = np.asarray(correction)[np.ix_(sel, sel)]
+        cov = self._covariance(q, lq, m, ring, grp, x, correction, groups)
+        if cov is None or keep is None:
+            return cov
+        out = np.zeros((n_full, n_full))
+        out[np.ix_(sel, sel)] = cov
+        return out
+
+    def _covariance(
+        self,
+        q: np.ndarray,
+        lq: np.ndarray,
+        m: np.ndarray,
+        ring: list[np.ndarray],
+        grp: list[np.ndarray],
+        x: np.ndarray,
+        correction: np.ndarray,
+        groups: bool,
+    ) -> np.ndarray | None:
+        n = m.shape[0]
         k_eff = self.effective_clusters
         if k_eff <= n + 1 or self.N <= 0:
             return None
         try:
-            bread = np.linalg.inv(self.M - correction)
+            bread = np.linalg.inv(m - correction)
         except np.linalg.LinAlgError:
             return None
         h = correction @ x / self.N
         xi = np.concatenate([[1.0], x, h])
-        s = np.einsum("iajb,a,b->ij", self.Q, xi, xi)
-        if self.ring:
-            ws = np.array(self.ring)
+        s = np.einsum("iajb,a,b->ij", q, xi, xi)
+        if ring:
+            ws = np.array(ring)
             u = ws @ xi  # (r, n)
             lev = np.eye(n)[None] + ws[:, :, 1 : n + 1] @ bread  # I − M_k·bread
             with contextlib.suppress(np.linalg.LinAlgError):  # keep the plain scores
                 u = np.linalg.solve(lev, u[:, :, None])[:, :, 0]
             s = s + u.T @ u
-        s1 = np.einsum("iajb,a,b->ij", self.L, xi, xi)
+        s1 = np.einsum("iajb,a,b->ij", lq, xi, xi)
         s = s + s1 + s1.T
         nu = k_eff - n
         cov = bread @ s @ bread.T * ((k_eff - 1.0) / k_eff) * t_factor(nu) ** 2
-        g = len(self.groups)
+        g = len(grp)
         if groups and g >= GROUPS and self.forgetting == 1.0:
-            wg = np.array(self.groups)
+            wg = np.array(grp)
             ug = wg @ xi
             lev = np.eye(n)[None] + wg[:, :, 1 : n + 1] @ bread
             with contextlib.suppress(np.linalg.LinAlgError):
@@ -362,10 +405,10 @@ class ScoreStats:
 # the estimator
 
 
-def _unrows(w: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _unrows(w: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (
         np.array(w["t"], dtype=float).reshape(-1),
-        np.array(w["A"], dtype=float).reshape(-1, N_INPUTS),
+        np.array(w["A"], dtype=float).reshape(-1, n),
         np.array(w["B"], dtype=float).reshape(-1),
     )
 
@@ -401,8 +444,11 @@ class MassEstimator:
         self.mass_min_kg = float(mass_min_kg)
         self.mass_max_kg = float(mass_max_kg)
         std = DEFAULT_NOISE_STD if noise_std is None else tuple(float(s) for s in noise_std)
-        if len(std) != N_INPUTS + 1:
-            raise ValueError(f"noise_std needs {N_INPUTS + 1} values, got {len(std)}")
+        if len(std) < N_INPUTS + 1:
+            raise ValueError(f"noise_std needs at least {N_INPUTS + 1} values, got {len(std)}")
+        #: inputs per row: the model's 3 (eq. 13) and any extra columns (the wind model's 2);
+        #: one noise std per column of ``[A B]`` fixes it
+        self.n_inputs = len(std) - 1
         self.noise_std_config: tuple[float, ...] = std
         self.noise_std: tuple[float, ...] = std  #: current (measured online where available)
         #: ``f(t) -> column noise stds or None``, asked at each batch's last row time (the
@@ -410,13 +456,13 @@ class MassEstimator:
         self.noise_source: Callable[[float], Sequence[float] | None] | None = None
         self.mass_prior_kg = None if mass_prior_kg is None else float(mass_prior_kg)
         self.rows_hz = float(rows_hz)
-        self.batch_rows = max(N_INPUTS + 2, round(settings.batch_s * self.rows_hz))
+        self.batch_rows = max(self.n_inputs + 2, round(settings.batch_s * self.rows_hz))
         self.max_rows = MAX_BUFFER_BATCHES * self.batch_rows
         self.excitation_max = (
             DEFAULT_EXCITATION_MAX if settings.excitation_max is None else settings.excitation_max
         )
         self._buf_t = np.zeros(0)
-        self._buf_a = np.zeros((0, N_INPUTS))
+        self._buf_a = np.zeros((0, self.n_inputs))
         self._buf_b = np.zeros(0)
         self._need = self.batch_rows
         self.counters: dict[str, int] = {
@@ -448,14 +494,20 @@ class MassEstimator:
     # -- solver hooks (the RLS baseline overrides these) ---------------------------------------
     def _new_solver(self) -> IncrementalTLS | RecursiveLS:
         return IncrementalTLS(
-            N_INPUTS, self.noise_std, EXACT_COLUMNS, self.settings.forgetting, adapt_output=True
+            self.n_inputs,
+            self.noise_std,
+            EXACT_COLUMNS,
+            self.settings.forgetting,
+            adapt_output=True,
         )
 
     def _fit(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return tls_solve(a, b, self.noise_std, EXACT_COLUMNS, adapt_output=True).x
+        """Fit of one batch or window on the model's own columns (``a`` has ``N_INPUTS``)."""
+        std = (*self.noise_std[:N_INPUTS], self.noise_std[-1])
+        return tls_solve(a, b, std, EXACT_COLUMNS, adapt_output=True).x
 
-    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """``(x, classical covariance, noise correction C)`` or None."""
+    def _full_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(x, classical covariance, noise correction C)`` of all columns, or None."""
         solver = self.solver
         assert isinstance(solver, IncrementalTLS)
         try:
@@ -464,10 +516,50 @@ class MassEstimator:
             return None
         return r.x, r.covariance, r.correction
 
+    def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The same of the model's own ``N_INPUTS`` columns (the same rows), or None."""
+        solver = self.solver
+        assert isinstance(solver, IncrementalTLS)
+        try:
+            r = solver.sub_result(range(N_INPUTS))
+        except ValueError:
+            return None
+        return r.x, r.covariance, r.correction
+
+    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
+        """``(x, classical covariance, noise correction C, keep)`` of the model in use, or None.
+
+        With extra columns (the wind model) the full model is used once its mass std (classical)
+        is at most ``WIND_STD_RATIO_MAX`` times that of the model's own columns, i.e. once the
+        heading has varied enough to tell the wind from the mass; until then (and on a straight
+        road for good) the paper's model answers, its ``x`` padded with zeros and ``keep`` naming
+        its columns. The switch is made once per solver (no flapping between the two)."""
+        full = self._full_solution()
+        if self.n_inputs == N_INPUTS:
+            return None if full is None else (*full, None)
+        if full is not None and not self._wind_used:
+            base = self._base_solution()
+            var_f = float(full[1][MASS_INDEX, MASS_INDEX])
+            var_b = math.inf if base is None else float(base[1][MASS_INDEX, MASS_INDEX])
+            if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
+                self._wind_used = True
+        if full is not None and self._wind_used:
+            return (*full, None)
+        base = self._base_solution()
+        if base is None:
+            return None
+        n, k = self.n_inputs, N_INPUTS
+        x = np.zeros(n)
+        cov = np.zeros((n, n))
+        corr = np.zeros((n, n))
+        x[:k], cov[:k, :k], corr[:k, :k] = base
+        return x, cov, corr, list(range(k))
+
     # -- helpers ------------------------------------------------------------------------------
     def _restart(self) -> None:
+        self._wind_used = False
         self.solver = self._new_solver()
-        self.stats = ScoreStats(N_INPUTS, self.settings.forgetting)
+        self.stats = ScoreStats(self.n_inputs, self.settings.forgetting)
         self.updates = 0
         self._window = []
         self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -486,7 +578,7 @@ class MassEstimator:
 
     # -- input --------------------------------------------------------------------------------
     def update(self, t: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
-        """Add gated, valid 10 Hz rows in time order (``t (k,)``, ``A (k, 3)``, ``B (k,)``).
+        """Add gated, valid 10 Hz rows in time order (``t (k,)``, ``A (k, n_inputs)``, ``B (k,)``).
 
         Rows holding NaN/inf are dropped and counted (``counters['rows_nonfinite']``); a shape
         mismatch is a programming error and raises ``ValueError``.
@@ -494,11 +586,11 @@ class MassEstimator:
         tt = np.asarray(t, dtype=float).reshape(-1)
         aa = np.asarray(A, dtype=float)
         bb = np.asarray(B, dtype=float).reshape(-1)
-        if aa.ndim == 1 and aa.size == N_INPUTS:
-            aa = aa.reshape(1, N_INPUTS)
-        if aa.ndim != 2 or aa.shape[1] != N_INPUTS or not (aa.shape[0] == bb.size == tt.size):
+        if aa.ndim == 1 and aa.size == self.n_inputs:
+            aa = aa.reshape(1, self.n_inputs)
+        if aa.ndim != 2 or aa.shape[1] != self.n_inputs or not (aa.shape[0] == bb.size == tt.size):
             raise ValueError(
-                f"update needs t (k,), A (k, {N_INPUTS}), B (k,); got {tt.shape}, {aa.shape}, "
+                f"update needs t (k,), A (k, {self.n_inputs}), B (k,); got {tt.shape}, {aa.shape}, "
                 f"{bb.shape}"
             )
         if tt.size == 0:
@@ -526,8 +618,8 @@ class MassEstimator:
         whether the stds changed. ``ValueError`` for a wrong length or an invalid std.
         """
         std = tuple(float(s) for s in noise_std)
-        if len(std) != N_INPUTS + 1:
-            raise ValueError(f"noise_std needs {N_INPUTS + 1} values, got {len(std)}")
+        if len(std) != self.n_inputs + 1:
+            raise ValueError(f"noise_std needs {self.n_inputs + 1} values, got {len(std)}")
         if not all(math.isfinite(s) and s >= 0 for s in std):
             raise ValueError(f"noise_std must be finite and >= 0, got {std}")
         rel = max(
@@ -558,23 +650,26 @@ class MassEstimator:
             self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
         reason = None
+        # the batch's band and excitation use the model's own columns: extra ones (the wind
+        # model's) are nearly constant multiples of v within 5 s and would make it degenerate
+        base = a[:, :N_INPUTS]
         try:
             res = outlier_treatment(
-                a, b, self._fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
+                base, b, self._fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
             )
         except ValueError:
             reason = "batches_degenerate"
         else:
             kept = int(res.mask.sum())
-            if kept < max(MIN_KEPT_FRACTION * n, N_INPUTS + 2):
+            if kept < max(MIN_KEPT_FRACTION * n, self.n_inputs + 2):
                 reason = "batches_outliers"
             else:
                 ac, bc, tc = a[res.mask], b[res.mask], t[res.mask]
-                e = bc - ac @ res.x
+                e = bc - base[res.mask] @ res.x
                 mref = self._mass if self.updates else abs(float(res.x[MASS_INDEX]))
                 if self.updates == 0 and self.mass_prior_kg is not None:
                     mref = self.mass_prior_kg
-                rel = relative_excitation(ac, e, mref, MASS_INDEX)
+                rel = relative_excitation(base[res.mask], e, mref, MASS_INDEX)
                 if not rel <= self.excitation_max:
                     reason = "batches_no_excitation"
         if reason is None:
@@ -605,7 +700,7 @@ class MassEstimator:
     def _window_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per window batch: ``g_k = A2ᵀ·e`` and ``M2_k = A2ᵀA2`` with ``A2 = [g·cos α, a_CAN]``
         and ``e = B − A·x`` the residual against the running solution (plus the window's
-        full ``AᵀA``), after a robust band
+        ``AᵀA`` of the model's own columns), after a robust band
         (:func:`outlier_treatment` with LS) on the whole window: a curve or gust that covers a
         batch is absorbed by that batch's own fit, but stands out against the window's."""
         a = np.vstack([w[1] for w in self._window])
@@ -626,7 +721,7 @@ class MassEstimator:
         ak, ek, ik = a2[keep], e[keep], idx[keep]
         np.add.at(g, ik, ak * ek[:, None])
         np.add.at(m2, ik, ak[:, :, None] * ak[:, None, :])
-        a3 = a[keep]
+        a3 = a[keep][:, :N_INPUTS]
         return g, m2, a3.T @ a3
 
     @staticmethod
@@ -664,7 +759,8 @@ class MassEstimator:
         run_std = self.mass_std(groups=False)
         try:
             h2_win = float(np.linalg.inv(m3)[MASS_INDEX, MASS_INDEX])
-            h2_run = float(np.linalg.inv(self.stats.M)[MASS_INDEX, MASS_INDEX])
+            m_run = self.stats.M[:N_INPUTS, :N_INPUTS]
+            h2_run = float(np.linalg.inv(m_run)[MASS_INDEX, MASS_INDEX])
         except np.linalg.LinAlgError:
             return "ok"
         if not (
@@ -737,7 +833,7 @@ class MassEstimator:
             self._feed(a, b, t)
             self._refresh()
             return
-        x = sol[0]
+        x = self._band_solution(sol[0])
         self._armed = max(0, self._armed - 1)
         if self.settings.load_change:
             self._window.append((t, a, b))
@@ -754,6 +850,19 @@ class MassEstimator:
             self._held = []
         self._feed_banded(a, b, t, x)
         self._refresh()
+
+    def _band_solution(self, x: np.ndarray) -> np.ndarray:
+        """The solution the load-change test and the running band compare batches with: with
+        extra columns (the wind model) the model's own 3 fitted to the same rows, the others 0.
+        The wind's unknowns are poorly determined until the heading has varied, and that
+        solution extrapolated to a new heading would make ordinary batches look like outliers
+        or a load change; the test keeps its behaviour without the wind model."""
+        if self.n_inputs == N_INPUTS:
+            return x
+        sub = self.solver.sub_solution(range(N_INPUTS))
+        if sub is None:
+            return x
+        return np.concatenate([sub, np.zeros(self.n_inputs - N_INPUTS)])
 
     def _feed_banded(self, a: np.ndarray, b: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
         """Second, running band: drop rows far from the *running* solution, then feed the rest.
@@ -772,7 +881,7 @@ class MassEstimator:
             keep = np.abs(e) <= RUN_BAND_SIGMA * sig
             n_keep = int(keep.sum())
             self.counters["rows_outliers"] += int(a.shape[0] - n_keep)
-            if n_keep < max(MIN_KEPT_FRACTION * a.shape[0], N_INPUTS + 2):
+            if n_keep < max(MIN_KEPT_FRACTION * a.shape[0], self.n_inputs + 2):
                 self.counters["batches_outliers"] += 1
                 self._push_sig(sig_b)
                 self._run_rejects += 1
@@ -800,9 +909,9 @@ class MassEstimator:
         sol = self._solution()
         if sol is None:
             return math.inf
-        x, cov_classic, corr = sol
+        x, cov_classic, corr, keep = sol
         var = float(cov_classic[MASS_INDEX, MASS_INDEX]) if cov_classic is not None else math.inf
-        cov = self.stats.covariance(x, corr, groups)
+        cov = self.stats.covariance(x, corr, groups, keep)
         if cov is None:
             return math.inf
         var = max(var, float(cov[MASS_INDEX, MASS_INDEX]))
@@ -884,6 +993,7 @@ class MassEstimator:
             "stop_t": self._stop_t if math.isfinite(self._stop_t) else None,
             "load_change": self._load_change,
             "valid": self._valid,
+            "wind_used": self._wind_used,
             "status": self._status.name,
             "mass_kg": self._mass,
             "mass_std_kg": self._std,
@@ -921,7 +1031,7 @@ class MassEstimator:
             if [float(v) for v in d["noise_std_config"]] != list(obj.noise_std_config):
                 raise ValueError("estimator state was made with other noise_std")
             obj.noise_std = tuple(float(v) for v in d["noise_std"])
-            if len(obj.noise_std) != N_INPUTS + 1:
+            if len(obj.noise_std) != obj.n_inputs + 1:
                 raise ValueError("estimator state has a bad noise_std")
             if float(d["forgetting"]) != float(settings.forgetting):
                 raise ValueError("estimator state was made with another forgetting factor")
@@ -931,13 +1041,13 @@ class MassEstimator:
             obj.stats = ScoreStats.from_dict(d["stats"])
             buf = d["buffer"]
             obj._buf_t = np.array(buf["t"], dtype=float).reshape(-1)
-            obj._buf_a = np.array(buf["A"], dtype=float).reshape(-1, N_INPUTS)
+            obj._buf_a = np.array(buf["A"], dtype=float).reshape(-1, obj.n_inputs)
             obj._buf_b = np.array(buf["B"], dtype=float).reshape(-1)
             obj._need = int(d["need"])
             obj.updates = int(d["updates"])
             obj._sig_hist = [float(z) for z in d["sig_hist"]]
-            obj._window = [_unrows(w) for w in d["window"]]
-            obj._held = [_unrows(w) for w in d["held"]]
+            obj._window = [_unrows(w, obj.n_inputs) for w in d["window"]]
+            obj._held = [_unrows(w, obj.n_inputs) for w in d["held"]]
             obj._alarm = int(d["alarm"])
             obj._alarm_sign = float(d["alarm_sign"])
             obj._run_rejects = int(d["run_rejects"])
@@ -945,6 +1055,7 @@ class MassEstimator:
             obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
+            obj._wind_used = bool(d.get("wind_used", False))
             obj._status = Status[d["status"]]
             obj._mass = float(d["mass_kg"])
             obj._std = float(d["mass_std_kg"])
@@ -971,18 +1082,26 @@ class RlsMassEstimator(MassEstimator):
     method = "rls"
 
     def _new_solver(self) -> IncrementalTLS | RecursiveLS:
-        return RecursiveLS(N_INPUTS, self.settings.forgetting)
+        return RecursiveLS(self.n_inputs, self.settings.forgetting)
 
     def _fit(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return _ls_fit(a, b)
 
-    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _full_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         solver = self.solver
         x = solver.solution
         cov = solver.covariance
         if x is None or cov is None:
             return None
-        return x, cov, np.zeros((N_INPUTS, N_INPUTS))
+        return x, cov, np.zeros((self.n_inputs, self.n_inputs))
+
+    def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        solver = self.solver
+        assert isinstance(solver, RecursiveLS)
+        r = solver.sub_result(range(N_INPUTS))
+        if r is None:
+            return None
+        return r[0], r[1], np.zeros((N_INPUTS, N_INPUTS))
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
         s = RecursiveLS.from_dict(d)
@@ -995,7 +1114,7 @@ class RlsMassEstimator(MassEstimator):
 # construction from a config
 
 
-def default_noise_std(cfg: Config) -> tuple[float, float, float, float]:
+def default_noise_std(cfg: Config) -> tuple[float, ...]:
     """Filtered noise stds of the columns of ``[A B]`` from a config: the configured raw stds
     through the configured filter (:func:`canmass.core.noise.column_noise_std`, the pipeline's
     own starting values)."""

@@ -161,6 +161,8 @@ class Gate:
         ok = ~excluded[rows] & (np.abs(f[rows, CH["acc"]]) > self.s.a_min_mps2)
         pk = np.concatenate((state.pend_k, k[rows]))
         pt = np.concatenate((state.pend_t, t[rows]))
+        if state.pend_A.shape[1] != A.shape[1] and not len(state.pend_A):  # 3 or 5 columns
+            state.pend_A = np.empty((0, A.shape[1]))
         pA = np.concatenate((state.pend_A, A))
         pB = np.concatenate((state.pend_B, B))
         pok = np.concatenate((state.pend_ok, ok))
@@ -186,7 +188,7 @@ class Gate:
         state.rows_used += int(np.count_nonzero(use))
         state.pend_k = np.empty(0, np.int64)
         state.pend_t = np.empty(0)
-        state.pend_A = np.empty((0, 3))
+        state.pend_A = np.empty((0, state.pend_A.shape[1]))
         state.pend_B = np.empty(0)
         state.pend_ok = np.empty(0, bool)
         return out

@@ -31,7 +31,7 @@ from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
 from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std
-from canmass.core.regress import Regressor, RegressState
+from canmass.core.regress import Regressor, RegressState, wind_on
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
 
@@ -72,6 +72,8 @@ def used_roles(cfg: Config) -> list[str]:
             roles.add(r)
     if all(cfg.has(w) for w in WHEEL_ROLES):
         roles.update(WHEEL_ROLES)
+    if wind_on(cfg):
+        roles.add("yaw_rate")
     return sorted(r for r in roles if cfg.has(r))
 
 
@@ -293,13 +295,29 @@ class Pipeline:
         return [self.estimator.estimate(self._last_ts)]
 
     def state_dict(self) -> dict:
-        """What a restart should keep: the estimator's state (its prior for the next run)."""
-        return {"version": STATE_VERSION, "estimator": self.estimator.to_dict()}
+        """What a restart should keep: the estimator's state (its prior for the next run) and
+        the heading and yaw-rate offset (the wind columns of its rows are in that heading's
+        frame; a parked car does not turn, so the heading carries on)."""
+        r = self._rstate
+        return {
+            "version": STATE_VERSION,
+            "estimator": self.estimator.to_dict(),
+            "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "still_n": r.still_n},
+        }
 
     def load_state(self, d: dict) -> None:
         """Resume the estimator from ``state_dict()``; raise ``ValueError`` if incompatible."""
         if not isinstance(d, dict) or d.get("version") != STATE_VERSION or "estimator" not in d:
             raise ValueError("pipeline state: unknown version or layout")
+        heading = None
+        h = d.get("heading")  # absent in states written before the wind model
+        if h is not None:
+            try:
+                heading = (float(h["psi"]), float(h["yaw_offset"]), int(h["still_n"]))
+            except (KeyError, TypeError, ValueError):
+                raise ValueError("pipeline state: bad heading") from None
+            if not (math.isfinite(heading[0]) and math.isfinite(heading[1]) and heading[2] >= 0):
+                raise ValueError("pipeline state: bad heading")
         est_cls = type(self.estimator)
         from_dict = getattr(est_cls, "from_dict", None)
         if not callable(from_dict):
@@ -314,6 +332,8 @@ class Pipeline:
             mass_prior_kg=veh.mass_prior_kg,
             rows_hz=self.cfg.rows_hz,
         )
+        if heading is not None:
+            self._rstate.heading, self._rstate.yaw_offset, self._rstate.still_n = heading
         self._attach_estimator()
 
     def _attach_estimator(self) -> None:

@@ -7,6 +7,14 @@ Model (eq. 11) with the accelerometer correction (eq. 14) rewritten as the MISO 
 Linear quantities (a_CAN, a_x = dv/dt, ρ/2·A·v², B, speeds) are formed per 100 Hz tick *before*
 the low-pass filter so that filtering both sides keeps the linear relation exact;
 ``g cos α`` follows from the filtered a_CAN and dv/dt after filtering (``finish_rows``).
+
+Beyond the paper, a steady wind (``wind_model``, with a ``yaw_rate`` role): a wind of speed W from
+the direction ψ_w adds ρ/2·A·c_x·((v + W·cos(ψ − ψ_w))² − v²) ≈ c_x·W·ρ·A·v·cos(ψ − ψ_w) to the
+resistance, ψ the heading integrated from the yaw rate. Its along-road part changes at every bend,
+so on a winding road it is a slowly varying force the paper's model cannot absorb (on the accuracy
+benchmark's low-dynamics drives it is the largest single error). In the model it is linear in two
+more columns, ``ρ/2·A·v·cos ψ`` and ``ρ/2·A·v·sin ψ`` (:func:`wind_regressors`), with the unknowns
+``2·c_x·W·cos ψ_w`` and ``2·c_x·W·sin ψ_w``; the W² part is a constant absorbed by m·f_r.
 """
 
 from __future__ import annotations
@@ -18,8 +26,13 @@ import numpy as np
 from canmass.config import R_DRY_AIR, Config, G
 
 #: Channels the regress stage hands to the filter, in this column order.
-CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr")
+CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr", "wx", "wy")
 CH = {name: i for i, name in enumerate(CHANNELS)}
+
+#: Below this speed (raw, m/s) the car stands: the yaw rate's offset is learnt, no heading change.
+YAW_STILL_MPS = 0.3
+#: The standstill offset is a running mean over at most this many ticks (older ones fade).
+OFFSET_MEMORY_TICKS = 6000
 
 #: Event bits per tick (any set bit excludes the tick, dilated by the gate).
 EV_STALE = 1
@@ -81,6 +94,32 @@ def regression_output(force: np.ndarray, m_rot: np.ndarray, a_x: np.ndarray) -> 
     return force - m_rot * a_x
 
 
+def wind_on(cfg: Config) -> bool:
+    """Whether the steady-wind columns are used: a ``yaw_rate`` role and ``wind_model`` on."""
+    return cfg.estimator.wind_model and cfg.has("yaw_rate")
+
+
+def n_channels(cfg: Config) -> int:
+    """Channels the regress stage produces for ``cfg`` (the wind's two only when used)."""
+    return len(CHANNELS) if wind_on(cfg) else CH["wx"]
+
+
+def integrate_heading(
+    psi0: float, yaw: np.ndarray, moving: np.ndarray, offset: float, dt: float
+) -> np.ndarray:
+    """Heading ψ (rad) per tick: ψ_k = ψ_{k−1} + (r_k − offset)·dt while moving (a standing car
+    does not turn, so its yaw-rate noise and offset do not accumulate)."""
+    return psi0 + np.cumsum(np.where(moving, yaw - offset, 0.0) * dt)
+
+
+def wind_regressors(
+    rho: np.ndarray | float, area_m2: float, v: np.ndarray, psi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The steady wind's two columns (module doc): ``ρ/2·A·v·cos ψ`` and ``ρ/2·A·v·sin ψ``."""
+    k = 0.5 * rho * area_m2 * v
+    return k * np.cos(psi), k * np.sin(psi)
+
+
 def regression_inputs(sin_a: np.ndarray, a_can: np.ndarray, drag: np.ndarray) -> np.ndarray:
     """Inputs of eq. (13): A = [g·cos α, a_CAN, ρ/2·A·v²] for X = [m·f_r, m, c_x]."""
     g_cos = G * np.sqrt(1.0 - sin_a * sin_a)
@@ -93,8 +132,12 @@ class RegressState:
 
     v_prev: float = np.nan
     gear_prev: float = np.nan
+    heading: float = 0.0  #: integrated yaw rate, rad (kept across gaps: the best guess)
+    yaw_offset: float = 0.0  #: yaw-rate offset learnt at standstill, rad/s
+    still_n: int = 0  #: standstill ticks in the offset's running mean
 
     def reset(self) -> None:
+        """A gap: the differences restart; the heading and the yaw offset carry on."""
         self.v_prev = np.nan
         self.gear_prev = np.nan
 
@@ -124,6 +167,8 @@ class Regressor:
         self.rho_default = float(
             air_density(cfg.environment.air_pressure_pa, cfg.environment.air_temperature_k)
         )
+        self.wind = wind_on(cfg)
+        self.width = n_channels(cfg)
 
     def run(
         self, state: RegressState, roles: dict[str, np.ndarray], stale: np.ndarray
@@ -135,7 +180,7 @@ class Regressor:
         """
         v = roles["vehicle_speed"]
         n = len(v)
-        out = np.zeros((n, len(CHANNELS)))
+        out = np.zeros((n, self.width))
         ev = stale.astype(np.uint8) * np.uint8(EV_STALE)
         acc = roles["acceleration"]
         v_prev = np.concatenate(([state.v_prev], v[:-1])) if n else v
@@ -194,11 +239,31 @@ class Regressor:
         ):
             if role in roles:
                 out[:, CH[name]] = roles[role]
+        if self.wind:
+            psi = self.heading(state, roles["yaw_rate"], v)
+            out[:, CH["wx"]], out[:, CH["wy"]] = wind_regressors(rho, self.area, v, psi)
         bad = ~np.isfinite(out)
         if bad.any():
             ev |= (bad.any(axis=1)) * np.uint8(EV_STALE)
             out[bad] = 0.0
         return out, ev
+
+    def heading(self, state: RegressState, yaw: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Heading per tick from the yaw rate; the offset is the running mean of the yaw rate
+        over standstills (``|v| < YAW_STILL_MPS``), where the true rate is 0."""
+        yaw = np.where(np.isfinite(yaw), yaw, state.yaw_offset)
+        still = np.abs(v) < YAW_STILL_MPS
+        k = int(np.count_nonzero(still))
+        if k:
+            n_new = state.still_n + k
+            state.yaw_offset = (
+                state.yaw_offset * state.still_n + float(np.sum(yaw[still]))
+            ) / n_new
+            state.still_n = min(n_new, OFFSET_MEMORY_TICKS)  # later standstills keep a weight
+        psi = integrate_heading(state.heading, yaw, ~still, state.yaw_offset, 1.0 / self.rate_hz)
+        if len(psi):
+            state.heading = float(psi[-1])
+        return psi
 
     def density(self, roles: dict[str, np.ndarray], n: int) -> np.ndarray | float:
         """ρ per tick from the ambient roles where fresh, else the config's environment."""
@@ -213,7 +278,11 @@ class Regressor:
 
 
 def finish_rows(filtered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Filtered channels → (A (n, 3), B (n,)) of eq. (13); the grade from eq. (14)."""
+    """Filtered channels → (A (n, 3), B (n,)) of eq. (13), the grade from eq. (14); A gets the
+    wind's two columns (n, 5) when the channels carry them."""
     acc = filtered[:, CH["acc"]]
     sin_a = sin_grade(acc, filtered[:, CH["dvdt"]])
-    return regression_inputs(sin_a, acc, filtered[:, CH["drag"]]), filtered[:, CH["B"]].copy()
+    a = regression_inputs(sin_a, acc, filtered[:, CH["drag"]])
+    if filtered.shape[1] > CH["wy"]:
+        a = np.column_stack([a, filtered[:, CH["wx"]], filtered[:, CH["wy"]]])
+    return a, filtered[:, CH["B"]].copy()

@@ -7,6 +7,7 @@ same rows. The interface mirrors :class:`canmass.core.tls.IncrementalTLS`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -104,6 +105,41 @@ class RecursiveLS:
     def solution(self) -> np.ndarray | None:
         """Current ``x`` (copy) or ``None`` before the inputs are informative."""
         return None if self.P is None else self.x.copy()
+
+    def sub_result(self, keep: Sequence[int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(x, covariance)`` of the LS fit of the same rows with only the input columns
+        ``keep`` (sorted), or None: from the Gram matrix ``G = P⁻¹`` and ``Aᵀb = G·x``; its
+        residual sum of squares is ``SSE + dᵀG·d``, ``d`` the full minus the padded sub ``x``."""
+        keep = sorted(int(j) for j in keep)
+        dof = self.weight - len(keep)
+        if dof <= 0:
+            return None
+        try:
+            if self.P is None:  # not initialised (the full inputs are not informative yet)
+                gram, cross = self.gram, self.cross
+                if not np.all(np.isfinite(gram)):
+                    return None
+                g_ss = gram[np.ix_(keep, keep)]
+                if np.linalg.cond(g_ss) > INIT_COND_MAX:
+                    return None
+                sub = np.linalg.solve(g_ss, cross[keep])
+                sse = max(0.0, float(self.bb - cross[keep] @ sub))
+            else:
+                gram = np.linalg.inv(self.P)
+                g_ss = gram[np.ix_(keep, keep)]
+                sub = np.linalg.solve(g_ss, (gram @ self.x)[keep])
+                d = self.x.copy()
+                d[keep] -= sub
+                sse = max(0.0, self.sse + float(d @ gram @ d))
+            g_inv = np.linalg.inv(g_ss)
+        except np.linalg.LinAlgError:
+            return None
+        return sub, 0.5 * (g_inv + g_inv.T) * (sse / dof)
+
+    def sub_solution(self, keep: Sequence[int]) -> np.ndarray | None:
+        """Only ``x`` of :meth:`sub_result`, or None."""
+        r = self.sub_result(keep)
+        return None if r is None else r[0]
 
     @property
     def covariance(self) -> np.ndarray | None:

@@ -509,6 +509,32 @@ class IncrementalTLS:
                 return None
         return self._x.copy()
 
+    def _sub_problem(self, keep: Sequence[int]) -> tuple[np.ndarray, TlsColumns]:
+        """Factor and columns of the same rows with only the input columns ``keep`` (sorted).
+        The factor of a column subset is one QR of those columns of ``R`` (``R[:, S]ᵀR[:, S]``
+        is their Gram matrix), so no row is needed again."""
+        std = self.cols.noise_std
+        sub_std = None if std is None else [*(std[j] for j in keep), std[self.n_inputs]]
+        sub_exact = [i for i, j in enumerate(keep) if j in self.cols.exact]
+        cols = TlsColumns.make(len(keep), sub_std, sub_exact)
+        where = {int(j): c for c, j in enumerate(self.cols.perm)}  # column → place in R
+        pos = [where[keep[int(i)]] for i in cols.perm[: len(keep)]]
+        return _qr_r(self.R[:, [*pos, where[self.n_inputs]]], len(keep) + 1), cols
+
+    def sub_result(self, keep: Sequence[int]) -> TlsSolution:
+        """:meth:`result` of the model with only the input columns ``keep`` (its ``x`` and
+        covariance in the order of ``sorted(keep)``); raises ``ValueError`` while not solvable."""
+        r, cols = self._sub_problem(sorted(int(j) for j in keep))
+        return solve_from_r(r, cols, self.weight, self.adapt_output)
+
+    def sub_solution(self, keep: Sequence[int]) -> np.ndarray | None:
+        """Only ``x`` of :meth:`sub_result`, or None while that problem is not solvable."""
+        try:
+            r, cols = self._sub_problem(sorted(int(j) for j in keep))
+            return solve_x_from_r(r, cols, self.weight, self.adapt_output)
+        except ValueError:
+            return None
+
     @property
     def covariance(self) -> np.ndarray | None:
         """Classical white-noise TLS covariance of ``x`` (see :class:`TlsSolution`) or None."""

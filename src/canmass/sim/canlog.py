@@ -125,6 +125,7 @@ def role_values(drive: Drive, role: str) -> np.ndarray:
         "brake": drive.brake.astype(float),
         "ambient_temperature": drive.temperature_k,
         "ambient_pressure": drive.pressure_pa,
+        "yaw_rate": drive.yaw_rate,
     }
     return table[role]
 

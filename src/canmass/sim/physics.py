@@ -21,8 +21,10 @@ Disturbances (``DriveSpec.disturbances``): a steady wind of 0–5 m/s from a ran
 along-road part changes in bends) plus Ornstein-Uhlenbeck gusts and a few discrete gusts; bends
 with cornering resistance, lateral acceleration and the matching left/right wheel speeds; wheel
 spin on hard accelerations in ``high`` (12 % of the drive force lost, 6–15 % slip); an
-accelerometer mounting bias of ~0.02 m/s². Not modelled: body pitch, dynamic axle load transfer,
-speed-dependent rolling resistance, torque-converter slip, clutch slip beyond launches.
+accelerometer mounting bias of ~0.02 m/s² and a residual yaw-rate offset of up to 0.1 °/s (an
+ESC's compensated signal; the yaw rate itself is v·κ). Not modelled: body pitch, dynamic axle
+load transfer, speed-dependent rolling resistance, torque-converter slip, clutch slip beyond
+launches.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from canmass.sim.road import DS_M, Road, curvature_ahead, make_road, make_wind
 
 DT = 1e-3  #: integration step, s (1 kHz)
 SUB = 10  #: integration steps per driver/powertrain decision (100 Hz)
+#: Largest residual offset of the simulated yaw-rate sensor, rad/s (0.1 °/s).
+YAW_BIAS_MAX = math.radians(0.1)
 HORIZON_S = 1200.0  #: road and wind are drawn for at least this long (prefix-stable drives)
 RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
 
@@ -146,6 +150,7 @@ class Drive:
     s: np.ndarray  #: distance, m
     grade: np.ndarray  #: α, rad
     a_y: np.ndarray  #: lateral acceleration v²κ, m/s²
+    yaw: np.ndarray  #: yaw rate v·κ, rad/s
     wind: np.ndarray  #: head wind along the road, m/s
     mass: np.ndarray  #: true total mass, kg
     m_rot: np.ndarray  #: J_red/r² of the engaged state, kg
@@ -168,9 +173,15 @@ class Drive:
     f_r: float
     c_x: float
     accel_bias: float
+    yaw_bias: float  #: residual offset of the (ESC-compensated) yaw-rate sensor, rad/s
     wind_steady_mps: float
     road: Road = field(repr=False)
     info: dict = field(default_factory=dict)
+
+    @property
+    def yaw_rate(self) -> np.ndarray:
+        """What the yaw-rate sensor reads (before noise): v·κ plus its residual offset."""
+        return self.yaw + self.yaw_bias
 
     @property
     def a_can(self) -> np.ndarray:
@@ -277,6 +288,10 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
     c_x = spec.c_x if spec.c_x is not None else c_x
     accel_bias = float(rng_par.normal(0.0, 0.02))
     accel_bias = accel_bias if "bias" in on else 0.0
+    # an ESC's yaw rate is offset-compensated; what remains (≤ 0.1 °/s) is drawn from its own
+    # stream so that the other parameters of a seed's drive stay as they were
+    yaw_bias = float(np.random.default_rng([spec.seed, 7]).uniform(-1.0, 1.0)) * YAW_BIAS_MAX
+    yaw_bias = yaw_bias if "bias" in on else 0.0
     temp_k = float(rng_par.uniform(275.0, 305.0))
     p0 = float(rng_par.uniform(95_000.0, 102_500.0))
 
@@ -766,6 +781,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         s=s_a,
         grade=grade,
         a_y=a_y,
+        yaw=v_a * kap_a,
         wind=wind,
         mass=mass,
         m_rot=m_rot,
@@ -788,6 +804,7 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         f_r=f_r,
         c_x=c_x,
         accel_bias=accel_bias,
+        yaw_bias=yaw_bias,
         wind_steady_mps=w_steady if "wind" in on else 0.0,
         road=road,
         info=info,
