@@ -218,3 +218,29 @@ def test_pipeline_state_keeps_the_heading_frame() -> None:
     assert (q._rstate.heading, q._rstate.yaw_offset) == (p._rstate.heading, p._rstate.yaw_offset)
     with pytest.raises(ValueError, match="heading"):
         q.load_state({**p.state_dict(), "heading": {"psi": "x"}})
+
+
+def test_yaw_offset_is_fitted_while_driving_despite_a_tyre_radius_mismatch() -> None:
+    """No stop at all: the yaw rate minus the wheel speeds' one is b − ε·v/track; the fit on
+    [1, v] finds the gyro's offset b although the left tyres are 0.3 % larger (ε)."""
+    cfg = load_config(None)
+    reg = Regressor(cfg)
+    st = RegressState()
+    rng = np.random.default_rng(7)
+    n = int(300 * cfg.rate_hz)
+    t = np.arange(n) / cfg.rate_hz
+    v = 20.0 + 8.0 * np.sin(t / 40.0)
+    true_yaw = 0.05 * np.sin(t / 7.0)
+    b = math.radians(0.8)
+    half = true_yaw * reg.track / 2.0
+    eps = 0.003
+    wheels = tuple(
+        (v + sgn * half) * (1.0 + (eps if sgn < 0 else 0.0)) + rng.normal(0, 0.05, n)
+        for sgn in (-1, 1, -1, 1)  # fl, fr, rl, rr: the left wheels read high
+    )
+    yaw = true_yaw + b + rng.normal(0, 0.005, n)
+    for i in range(0, n, 100):
+        reg.heading(st, yaw[i : i + 100], v[i : i + 100], tuple(w[i : i + 100] for w in wheels))
+    assert st.yaw_offset == pytest.approx(b, abs=math.radians(0.15))  # its SE is 0.044 deg/s
+    # without the speed term the mismatch would have been taken for an offset of ~1 deg/s
+    assert abs(eps * 20.0 / reg.track) > math.radians(1.0)

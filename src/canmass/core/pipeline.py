@@ -302,7 +302,7 @@ class Pipeline:
         return {
             "version": STATE_VERSION,
             "estimator": self.estimator.to_dict(),
-            "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "still_n": r.still_n},
+            "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
         }
 
     def load_state(self, d: dict) -> None:
@@ -313,10 +313,11 @@ class Pipeline:
         h = d.get("heading")  # absent in states written before the wind model
         if h is not None:
             try:
-                heading = (float(h["psi"]), float(h["yaw_offset"]), int(h["still_n"]))
+                sums = tuple(float(x) for x in h["sums"])
+                heading = (float(h["psi"]), float(h["yaw_offset"]), sums)
             except (KeyError, TypeError, ValueError):
                 raise ValueError("pipeline state: bad heading") from None
-            if not (math.isfinite(heading[0]) and math.isfinite(heading[1]) and heading[2] >= 0):
+            if len(sums) != 9 or not all(math.isfinite(x) for x in (*heading[:2], *sums)):
                 raise ValueError("pipeline state: bad heading")
         est_cls = type(self.estimator)
         from_dict = getattr(est_cls, "from_dict", None)
@@ -333,7 +334,7 @@ class Pipeline:
             rows_hz=self.cfg.rows_hz,
         )
         if heading is not None:
-            self._rstate.heading, self._rstate.yaw_offset, self._rstate.still_n = heading
+            self._rstate.heading, self._rstate.yaw_offset, self._rstate.offset_sums = heading
         self._attach_estimator()
 
     def _attach_estimator(self) -> None:

@@ -19,11 +19,12 @@ more columns, ``ρ/2·A·v·cos ψ`` and ``ρ/2·A·v·sin ψ`` (:func:`wind_reg
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from canmass.config import R_DRY_AIR, Config, G
+from canmass.config import R_DRY_AIR, WHEEL_ROLES, Config, G
 
 #: Channels the regress stage hands to the filter, in this column order.
 CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr", "wx", "wy")
@@ -31,8 +32,12 @@ CH = {name: i for i, name in enumerate(CHANNELS)}
 
 #: Below this speed (raw, m/s) the car stands: the yaw rate's offset is learnt, no heading change.
 YAW_STILL_MPS = 0.3
-#: The standstill offset is a running mean over at most this many ticks (older ones fade).
-OFFSET_MEMORY_TICKS = 6000
+#: Moving ticks enter the offset fit from this speed on (wheel speeds are coarse below).
+YAW_FIT_MIN_MPS = 3.0
+#: Memory (time constant, s) of the yaw-rate offset fit.
+YAW_OFFSET_TAU_S = 600.0
+#: The fit while driving replaces the standstill mean once its standard error is below this.
+YAW_OFFSET_SE_MAX = math.radians(0.05)
 
 #: Event bits per tick (any set bit excludes the tick, dilated by the gate).
 EV_STALE = 1
@@ -133,8 +138,10 @@ class RegressState:
     v_prev: float = np.nan
     gear_prev: float = np.nan
     heading: float = 0.0  #: integrated yaw rate, rad (kept across gaps: the best guess)
-    yaw_offset: float = 0.0  #: yaw-rate offset learnt at standstill, rad/s
-    still_n: int = 0  #: standstill ticks in the offset's running mean
+    yaw_offset: float = 0.0  #: the yaw rate's offset b in use, rad/s (see Regressor.heading)
+    #: forgetting sums of the offset fit: Σw, Σw·v, Σw·v², Σw·d, Σw·v·d, Σw·d², Σ1, and of the
+    #: standstills alone: Σ1, Σd
+    offset_sums: tuple[float, ...] = (0.0,) * 9
 
     def reset(self) -> None:
         """A gap: the differences restart; the heading and the yaw offset carry on."""
@@ -169,6 +176,11 @@ class Regressor:
         )
         self.wind = wind_on(cfg)
         self.width = n_channels(cfg)
+        self.track = veh.track_width_m
+        s_yaw = max(cfg.noise("yaw_rate"), 1e-6)
+        s_wheel_yaw = cfg.noise("wheel_speed_fl") / self.track  # std of the axles' mean
+        self._w_still = 1.0 / s_yaw**2
+        self._w_move = 1.0 / (s_yaw**2 + s_wheel_yaw**2)
 
     def run(
         self, state: RegressState, roles: dict[str, np.ndarray], stale: np.ndarray
@@ -240,7 +252,8 @@ class Regressor:
             if role in roles:
                 out[:, CH[name]] = roles[role]
         if self.wind:
-            psi = self.heading(state, roles["yaw_rate"], v)
+            wheels = tuple(roles[r] for r in WHEEL_ROLES) if WHEEL_ROLES[0] in roles else None
+            psi = self.heading(state, roles["yaw_rate"], v, wheels)
             out[:, CH["wx"]], out[:, CH["wy"]] = wind_regressors(rho, self.area, v, psi)
         bad = ~np.isfinite(out)
         if bad.any():
@@ -248,22 +261,83 @@ class Regressor:
             out[bad] = 0.0
         return out, ev
 
-    def heading(self, state: RegressState, yaw: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Heading per tick from the yaw rate; the offset is the running mean of the yaw rate
-        over standstills (``|v| < YAW_STILL_MPS``), where the true rate is 0."""
+    def heading(
+        self,
+        state: RegressState,
+        yaw: np.ndarray,
+        v: np.ndarray,
+        wheels: tuple[np.ndarray, ...] | None = None,
+    ) -> np.ndarray:
+        """Heading per tick from the yaw rate less its offset (``yaw_offset``, updated first).
+
+        The offset ``b``: the yaw rate minus the wheel speeds' one, (v_r − v_l)/track averaged
+        over the axles, is ``b − ε·v/track`` (ε: a left/right tyre-radius mismatch, which makes
+        the wheels unusable for the heading itself). A weighted least-squares fit of that
+        difference on ``[1, v]`` with forgetting (``YAW_OFFSET_TAU_S``) over moving ticks (v ≥
+        ``YAW_FIT_MIN_MPS``) and standstills (v < ``YAW_STILL_MPS``, where it is ``b`` alone,
+        with the yaw rate's noise only) gives ``b`` without waiting for a stop. It is used once its
+        standard error (residual-scaled) is below ``YAW_OFFSET_SE_MAX``: a noisy offset would turn
+        the heading more than a small true one. Until then, and without wheel speeds, the mean of
+        the standstills is used (0 before the first). A standing car does not turn.
+        """
         yaw = np.where(np.isfinite(yaw), yaw, state.yaw_offset)
         still = np.abs(v) < YAW_STILL_MPS
-        k = int(np.count_nonzero(still))
-        if k:
-            n_new = state.still_n + k
-            state.yaw_offset = (
-                state.yaw_offset * state.still_n + float(np.sum(yaw[still]))
-            ) / n_new
-            state.still_n = min(n_new, OFFSET_MEMORY_TICKS)  # later standstills keep a weight
+        self._fit_offset(state, yaw, v, still, wheels)
         psi = integrate_heading(state.heading, yaw, ~still, state.yaw_offset, 1.0 / self.rate_hz)
         if len(psi):
             state.heading = float(psi[-1])
         return psi
+
+    def _fit_offset(
+        self,
+        state: RegressState,
+        yaw: np.ndarray,
+        v: np.ndarray,
+        still: np.ndarray,
+        wheels: tuple[np.ndarray, ...] | None,
+    ) -> None:
+        n = len(yaw)
+        if n == 0:
+            return
+        d = yaw.copy()
+        use = still.copy()
+        w = np.where(still, self._w_still, 0.0)
+        if wheels is not None:
+            fl, fr, rl, rr = wheels
+            yaw_w = ((fr - fl) + (rr - rl)) / (2.0 * self.track)
+            moving = (v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w)
+            d = np.where(moving, yaw - np.where(moving, yaw_w, 0.0), d)
+            use |= moving
+            w = np.where(moving, self._w_move, w)
+        lam = math.exp(-1.0 / (self.rate_hz * YAW_OFFSET_TAU_S))
+        age = lam ** (n - 1 - np.arange(n))
+        om = np.where(use, w * age, 0.0)
+        vv = np.where(use, v, 0.0)
+        dd = np.where(use, d, 0.0)
+        f = lam**n
+        s0, s1, s2, r0, r1, q, k, n_st, d_st = (f * x for x in state.offset_sums)
+        n_st += float(np.where(still, age, 0.0).sum())
+        d_st += float(np.where(still, age * yaw, 0.0).sum())
+        s0 += float(om.sum())
+        s1 += float(om @ vv)
+        s2 += float(om @ (vv * vv))
+        r0 += float(om @ dd)
+        r1 += float(om @ (vv * dd))
+        q += float(om @ (dd * dd))
+        k += float(np.where(use, age, 0.0).sum())
+        state.offset_sums = (s0, s1, s2, r0, r1, q, k, n_st, d_st)
+        if s0 <= 0.0:
+            return
+        det = s0 * s2 - s1 * s1
+        if det > 1e-12 * s0 * s2 and k > 3.0:
+            b = (s2 * r0 - s1 * r1) / det
+            c = (s0 * r1 - s1 * r0) / det
+            chi2 = max(q - b * r0 - c * r1, 0.0) / (k - 2.0)  # residual scale of the weights
+            if math.sqrt(chi2 * s2 / det) < YAW_OFFSET_SE_MAX:
+                state.yaw_offset = b
+                return
+        if n_st > 0.0:  # the fit is not precise yet: the standstills' mean
+            state.yaw_offset = d_st / n_st
 
     def density(self, roles: dict[str, np.ndarray], n: int) -> np.ndarray | float:
         """ρ per tick from the ambient roles where fresh, else the config's environment."""
