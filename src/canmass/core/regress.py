@@ -299,32 +299,33 @@ class Regressor:
         n = len(yaw)
         if n == 0:
             return
-        d = yaw.copy()
-        use = still.copy()
-        w = np.where(still, self._w_still, 0.0)
+        # forgetting per block (a block is ~1 s against the 600 s memory: no age inside it)
+        f = math.exp(-n / (self.rate_hz * YAW_OFFSET_TAU_S))
+        s0, s1, s2, r0, r1, q, k, n_st, d_st = (f * x for x in state.offset_sums)
+        ys = yaw[still]
+        if len(ys):
+            ws = self._w_still
+            n_st += len(ys)
+            d_st += float(ys.sum())
+            s0 += ws * len(ys)  # v = 0 at standstill: only the offset's sums
+            r0 += ws * float(ys.sum())
+            q += ws * float(ys @ ys)
+            k += len(ys)
         if wheels is not None:
             fl, fr, rl, rr = wheels
             yaw_w = ((fr - fl) + (rr - rl)) / (2.0 * self.track)
-            moving = (v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w)
-            d = np.where(moving, yaw - np.where(moving, yaw_w, 0.0), d)
-            use |= moving
-            w = np.where(moving, self._w_move, w)
-        lam = math.exp(-1.0 / (self.rate_hz * YAW_OFFSET_TAU_S))
-        age = lam ** (n - 1 - np.arange(n))
-        om = np.where(use, w * age, 0.0)
-        vv = np.where(use, v, 0.0)
-        dd = np.where(use, d, 0.0)
-        f = lam**n
-        s0, s1, s2, r0, r1, q, k, n_st, d_st = (f * x for x in state.offset_sums)
-        n_st += float(np.where(still, age, 0.0).sum())
-        d_st += float(np.where(still, age * yaw, 0.0).sum())
-        s0 += float(om.sum())
-        s1 += float(om @ vv)
-        s2 += float(om @ (vv * vv))
-        r0 += float(om @ dd)
-        r1 += float(om @ (vv * dd))
-        q += float(om @ (dd * dd))
-        k += float(np.where(use, age, 0.0).sum())
+            idx = np.flatnonzero((v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w))
+            if len(idx):
+                wm = self._w_move
+                vm = v[idx]
+                dm = yaw[idx] - yaw_w[idx]
+                s0 += wm * len(idx)
+                s1 += wm * float(vm.sum())
+                s2 += wm * float(vm @ vm)
+                r0 += wm * float(dm.sum())
+                r1 += wm * float(vm @ dm)
+                q += wm * float(dm @ dm)
+                k += len(idx)
         state.offset_sums = (s0, s1, s2, r0, r1, q, k, n_st, d_st)
         if s0 <= 0.0:
             return
