@@ -432,6 +432,7 @@ class IncrementalTLS:
         self._cache: TlsSolution | None = None
         self._cache_err: str | None = None
         self._x: np.ndarray | None = None
+        self._sub_cache: dict[tuple[int, ...], TlsSolution | str] = {}
 
     @property
     def exact_columns(self) -> tuple[int, ...]:
@@ -471,10 +472,11 @@ class IncrementalTLS:
         self._invalidate()
 
     def _invalidate(self) -> None:
-        """The factor changed: drop the cached solution."""
+        """The factor changed: drop the cached solutions."""
         self._cache = None
         self._cache_err = None
         self._x = None
+        self._sub_cache: dict[tuple[int, ...], TlsSolution | str] = {}
 
     def result(self) -> TlsSolution:
         """The current :class:`TlsSolution`; raises ``ValueError`` while not solvable."""
@@ -523,15 +525,25 @@ class IncrementalTLS:
 
     def sub_result(self, keep: Sequence[int]) -> TlsSolution:
         """:meth:`result` of the model with only the input columns ``keep`` (its ``x`` and
-        covariance in the order of ``sorted(keep)``); raises ``ValueError`` while not solvable."""
-        r, cols = self._sub_problem(sorted(int(j) for j in keep))
-        return solve_from_r(r, cols, self.weight, self.adapt_output)
+        covariance in the order of ``sorted(keep)``); raises ``ValueError`` while not solvable.
+        Cached until the next update or rescale, like :meth:`result`."""
+        key = tuple(sorted(int(j) for j in keep))
+        hit = self._sub_cache.get(key)
+        if hit is None:
+            try:
+                r, cols = self._sub_problem(key)
+                hit = solve_from_r(r, cols, self.weight, self.adapt_output)
+            except ValueError as e:
+                hit = str(e)
+            self._sub_cache[key] = hit
+        if isinstance(hit, str):
+            raise ValueError(hit)
+        return hit
 
     def sub_solution(self, keep: Sequence[int]) -> np.ndarray | None:
         """Only ``x`` of :meth:`sub_result`, or None while that problem is not solvable."""
         try:
-            r, cols = self._sub_problem(sorted(int(j) for j in keep))
-            return solve_x_from_r(r, cols, self.weight, self.adapt_output)
+            return self.sub_result(keep).x.copy()
         except ValueError:
             return None
 
