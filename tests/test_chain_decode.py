@@ -330,16 +330,20 @@ def _msg(db, name: str, values: dict, ts: float, **kw) -> can.Message:
     )
 
 
+#: A plausible VehicleDynamics frame: 50 km/h, 0.1 m/s².
+DYNAMICS_50 = {
+    "VehicleSpeed": 50.0,
+    "LongAccel": 0.1,
+    "LatAccel": 0,
+    "YawRate": 0,
+    "DynamicsCounter": 0,
+}
+
+
 def test_bad_frames_are_counted_and_skipped(default) -> None:
     cfg, db = default
     p = Pipeline(cfg, db, estimator=OlsStandIn())
-    good = {
-        "VehicleSpeed": 50.0,
-        "LongAccel": 0.1,
-        "LatAccel": 0,
-        "YawRate": 0,
-        "DynamicsCounter": 0,
-    }
+    good = DYNAMICS_50
     msgs = [
         _msg(db, "VehicleDynamics", good, 1.00),
         can.Message(timestamp=1.01, arbitration_id=0x130, data=b"\x01\x02", is_extended_id=False),
@@ -376,13 +380,7 @@ def test_non_bool_extended_flag_takes_the_normal_path(default) -> None:
     other, and its timestamp is still checked (a NaN one is dropped, not buffered)."""
     cfg, db = default
     p = Pipeline(cfg, db, estimator=OlsStandIn())
-    good = {
-        "VehicleSpeed": 50.0,
-        "LongAccel": 0.1,
-        "LatAccel": 0,
-        "YawRate": 0,
-        "DynamicsCounter": 0,
-    }
+    good = DYNAMICS_50
     frames = [_msg(db, "VehicleDynamics", good, t) for t in (1.00, 1.01, 1.02, 1.03)]
     frames[1].is_extended_id = np.bool_(False)
     frames[2].is_extended_id = 0

@@ -102,7 +102,7 @@ def test_finish_rows_appends_the_wind_columns_when_present() -> None:
 
 
 @pytest.mark.parametrize("cut", [1, 333, 999])
-def test_sub_solution_equals_the_batch_fit_of_the_column_subset(cut) -> None:
+def test_sub_result_equals_the_batch_fit_of_the_column_subset(cut) -> None:
     rng = np.random.default_rng(cut)
     n = 1000
     a = np.column_stack(
@@ -119,12 +119,12 @@ def test_sub_solution_equals_the_batch_fit_of_the_column_subset(cut) -> None:
     inc.update(a[:cut], b[:cut])
     inc.update(a[cut:], b[cut:])
     ref = tls_solve(a[:, :3], b, [0.0, 0.01, 0.5, 20.0], (0,), adapt_output=True).x
-    np.testing.assert_allclose(inc.sub_solution(range(3)), ref, rtol=1e-9)
+    np.testing.assert_allclose(inc.sub_result(range(3)).x, ref, rtol=1e-9)
     rls = RecursiveLS(5)
     rls.update(a[:cut], b[:cut])
     rls.update(a[cut:], b[cut:])
     ols = np.linalg.lstsq(a[:, :3], b, rcond=None)[0]
-    np.testing.assert_allclose(rls.sub_solution(range(3)), ols, rtol=1e-6)
+    np.testing.assert_allclose(rls.sub_result(range(3))[0], ols, rtol=1e-6)
 
 
 def test_simulated_yaw_rate_is_speed_times_curvature() -> None:

@@ -537,23 +537,24 @@ class MassEstimator:
         full = self._full_solution()
         if self.n_inputs == N_INPUTS:
             return None if full is None else (*full, None)
-        if full is not None and not self._wind_used:
-            base = self._base_solution()
+        if full is not None and self._wind_used:
+            return (*full, None)
+        base = self._base_solution()
+        if full is not None:
             var_f = float(full[1][MASS_INDEX, MASS_INDEX])
             var_b = math.inf if base is None else float(base[1][MASS_INDEX, MASS_INDEX])
             if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
                 self._wind_used = True
-        if full is not None and self._wind_used:
-            return (*full, None)
-        base = self._base_solution()
+                return (*full, None)
         if base is None:
             return None
-        n, k = self.n_inputs, N_INPUTS
-        x = np.zeros(n)
-        cov = np.zeros((n, n))
-        corr = np.zeros((n, n))
-        x[:k], cov[:k, :k], corr[:k, :k] = base
-        return x, cov, corr, list(range(k))
+        return (*(self._pad(m) for m in base), list(range(N_INPUTS)))
+
+    def _pad(self, m: np.ndarray) -> np.ndarray:
+        """A vector or matrix of the model's own columns, zero-padded to all ``n_inputs``."""
+        out = np.zeros((self.n_inputs,) * m.ndim)
+        out[(slice(0, N_INPUTS),) * m.ndim] = m
+        return out
 
     # -- helpers ------------------------------------------------------------------------------
     def _restart(self) -> None:
@@ -859,10 +860,8 @@ class MassEstimator:
         or a load change; the test keeps its behaviour without the wind model."""
         if self.n_inputs == N_INPUTS:
             return x
-        sub = self.solver.sub_solution(range(N_INPUTS))
-        if sub is None:
-            return x
-        return np.concatenate([sub, np.zeros(self.n_inputs - N_INPUTS)])
+        base = self._base_solution()
+        return x if base is None else self._pad(base[0])
 
     def _feed_banded(self, a: np.ndarray, b: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
         """Second, running band: drop rows far from the *running* solution, then feed the rest.

@@ -317,7 +317,8 @@ class Pipeline:
                 heading = (float(h["psi"]), float(h["yaw_offset"]), sums)
             except (KeyError, TypeError, ValueError):
                 raise ValueError("pipeline state: bad heading") from None
-            if len(sums) != 9 or not all(math.isfinite(x) for x in (*heading[:2], *sums)):
+            finite = all(math.isfinite(x) for x in (*heading[:2], *sums))
+            if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
         est_cls = type(self.estimator)
         from_dict = getattr(est_cls, "from_dict", None)

@@ -125,6 +125,14 @@ def wind_regressors(
     return k * np.cos(psi), k * np.sin(psi)
 
 
+def _offset_terms(w: float, v: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """One kind of tick's share of the yaw-offset fit's sums (``RegressState.offset_sums[:7]``):
+    weight ``w`` each, speeds ``v``, differences ``d``."""
+    return np.array(
+        [w * len(v), w * v.sum(), w * (v @ v), w * d.sum(), w * (v @ d), w * (d @ d), len(v)]
+    )
+
+
 def regression_inputs(sin_a: np.ndarray, a_can: np.ndarray, drag: np.ndarray) -> np.ndarray:
     """Inputs of eq. (13): A = [g·cos α, a_CAN, ρ/2·A·v²] for X = [m·f_r, m, c_x]."""
     g_cos = G * np.sqrt(1.0 - sin_a * sin_a)
@@ -300,33 +308,19 @@ class Regressor:
         if n == 0:
             return
         # forgetting per block (a block is ~1 s against the 600 s memory: no age inside it)
-        f = math.exp(-n / (self.rate_hz * YAW_OFFSET_TAU_S))
-        s0, s1, s2, r0, r1, q, k, n_st, d_st = (f * x for x in state.offset_sums)
+        sums = math.exp(-n / (self.rate_hz * YAW_OFFSET_TAU_S)) * np.asarray(state.offset_sums)
         ys = yaw[still]
-        if len(ys):
-            ws = self._w_still
-            n_st += len(ys)
-            d_st += float(ys.sum())
-            s0 += ws * len(ys)  # v = 0 at standstill: only the offset's sums
-            r0 += ws * float(ys.sum())
-            q += ws * float(ys @ ys)
-            k += len(ys)
+        if len(ys):  # v = 0 at standstill: d is the offset itself
+            sums[:7] += _offset_terms(self._w_still, np.zeros(len(ys)), ys)
+            sums[7:] += (len(ys), float(ys.sum()))
         if wheels is not None:
             fl, fr, rl, rr = wheels
             yaw_w = ((fr - fl) + (rr - rl)) / (2.0 * self.track)
             idx = np.flatnonzero((v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w))
             if len(idx):
-                wm = self._w_move
-                vm = v[idx]
-                dm = yaw[idx] - yaw_w[idx]
-                s0 += wm * len(idx)
-                s1 += wm * float(vm.sum())
-                s2 += wm * float(vm @ vm)
-                r0 += wm * float(dm.sum())
-                r1 += wm * float(vm @ dm)
-                q += wm * float(dm @ dm)
-                k += len(idx)
-        state.offset_sums = (s0, s1, s2, r0, r1, q, k, n_st, d_st)
+                sums[:7] += _offset_terms(self._w_move, v[idx], yaw[idx] - yaw_w[idx])
+        state.offset_sums = tuple(float(x) for x in sums)
+        s0, s1, s2, r0, r1, q, k, n_st, d_st = state.offset_sums
         if s0 <= 0.0:
             return
         det = s0 * s2 - s1 * s1

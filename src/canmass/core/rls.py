@@ -136,11 +136,6 @@ class RecursiveLS:
             return None
         return sub, 0.5 * (g_inv + g_inv.T) * (sse / dof)
 
-    def sub_solution(self, keep: Sequence[int]) -> np.ndarray | None:
-        """Only ``x`` of :meth:`sub_result`, or None."""
-        r = self.sub_result(keep)
-        return None if r is None else r[0]
-
     @property
     def covariance(self) -> np.ndarray | None:
         """``σ̂²·P`` or ``None`` before initialisation / with no residual degrees of freedom."""

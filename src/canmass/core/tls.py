@@ -476,7 +476,7 @@ class IncrementalTLS:
         self._cache = None
         self._cache_err = None
         self._x = None
-        self._sub_cache: dict[tuple[int, ...], TlsSolution | str] = {}
+        self._sub_cache = {}
 
     def result(self) -> TlsSolution:
         """The current :class:`TlsSolution`; raises ``ValueError`` while not solvable."""
@@ -539,13 +539,6 @@ class IncrementalTLS:
         if isinstance(hit, str):
             raise ValueError(hit)
         return hit
-
-    def sub_solution(self, keep: Sequence[int]) -> np.ndarray | None:
-        """Only ``x`` of :meth:`sub_result`, or None while that problem is not solvable."""
-        try:
-            return self.sub_result(keep).x.copy()
-        except ValueError:
-            return None
 
     @property
     def covariance(self) -> np.ndarray | None:
