@@ -209,3 +209,53 @@ def test_log_without_configured_frames_or_missing_role(tmp_path, capsys) -> None
 def test_missing_log_is_one_line(capsys, tmp_path) -> None:
     rc, _, err = _check(capsys, str(tmp_path / "x.log"))
     assert rc == 2 and err.strip() == f"canmass check: {tmp_path / 'x.log'}: no such file"
+
+
+def _yaw_line(out: str) -> dict[str, float]:
+    """The numbers of check's ``yaw_rate vs the wheel speeds`` line."""
+    import re
+
+    line = next(x for x in out.splitlines() if x.startswith("yaw_rate vs the wheel speeds"))
+    m = re.search(
+        r"correlation ([+-][\d.]+), scale (-?[\d.]+)\.\.(-?[\d.]+), "
+        r"yaw_rate - wheels ([+-][\d.]+)",
+        line,
+    )
+    assert m, line
+    return dict(zip(("corr", "lo", "hi", "offset"), map(float, m.groups()), strict=True))
+
+
+def test_check_compares_the_rav4_yaw_rate_with_its_wheel_speeds(tmp_path, capsys) -> None:
+    """The RAV4's KINEMATICS.YAW_RATE (opendbc: "verify") turns with the wheel speeds, at a
+    scale the errors-in-variables bracket puts around 1, but reads ~0.27 °/s low: an offset
+    the ESC does not remove (or a tyre mismatch), which check reports."""
+    doc = yaml_rav4(tmp_path)
+    doc["signals"]["yaw_rate"] = {"message": "KINEMATICS", "signal": "YAW_RATE"}
+    rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(RAV4_LOG))
+    assert rc == 0
+    y = _yaw_line(out)
+    assert y["corr"] > 0.6 and y["lo"] < 1.0 < y["hi"]
+    assert -0.35 < y["offset"] < -0.2
+    assert "warning: yaw_rate reads -0.2" in out and "wrong sign" not in out
+    doc["signals"]["yaw_rate"]["scale"] = -1
+    rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(RAV4_LOG))
+    assert _yaw_line(out)["corr"] < -0.6
+    assert "yaw_rate turns the other way than the wheels: wrong sign? (scale: -1)" in out
+
+
+def test_check_yaw_rate_of_a_simulated_drive(tmp_path, capsys) -> None:
+    """The simulator's yaw rate (offset within ±0.1 °/s) passes; a deg/s signal read as rad/s
+    is out of the plausible range and 57× the wheels' yaw rate."""
+    log = tmp_path / "sim.log"
+    args = ["--mass", "2038", "--duration", "120", "--seed", "3", "--out", str(log)]
+    assert main(["simulate", *args]) == 0
+    rc, out, _ = _check(capsys, str(log))
+    assert rc == 0
+    y = _yaw_line(out)
+    assert y["corr"] > 0.9 and y["lo"] < 1.0 < y["hi"] + 0.05 and abs(y["offset"]) < 0.1
+    assert "warning: yaw_rate" not in out
+    doc = default_doc()
+    doc["signals"]["yaw_rate"]["unit"] = "rad/s"  # the DBC says deg/s
+    rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(log))
+    assert "yaw_rate: values" in out and "check unit/scale" in out
+    assert "yaw_rate's scale against the wheel speeds is far from 1" in out

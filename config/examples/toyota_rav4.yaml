@@ -62,6 +62,9 @@ signals:
   # used as the gear role: "not in drive" reads as gear 0 (neutral) and is excluded by the gate.
   # No engaged gear exists on this bus; the engine-power model does not need one.
   gear: {message: GEAR_PACKET, signal: DRIVE_ENGAGED}
+  # No yaw_rate (so no wind model): KINEMATICS.YAW_RATE (0.244 deg/s steps) turns with the wheel
+  # speeds but reads 0.27 deg/s below them over the real minute (canmass check with a yaw_rate
+  # line added): a gyro without the ESC's offset compensation, which would turn the heading.
   brake:
     - {message: BRAKE_MODULE, signal: BRAKE_PRESSED}    # the driver's pedal switch
     - {message: PCM_CRUISE, signal: ACC_BRAKING}        # the adaptive cruise brakes without it

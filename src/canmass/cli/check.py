@@ -4,7 +4,8 @@ Every role's message and signal must exist in the DBC, its unit must be known an
 dimension, the force model's roles must be present, vehicle values plausible, and the output
 message must carry Mass, MassStd, Status and Counter. Errors print as ``FILE:KEY: reason`` and
 exit 2; warnings are printed and do not fail. With a LOG: per role, the frames found, their rate,
-the frames that fail to decode and the range of the SI values (a wrong unit or sign shows here).
+the frames that fail to decode and the range of the SI values (a wrong unit or sign shows here),
+the accelerometer against d(vehicle_speed)/dt and the yaw rate against the wheel speeds.
 """
 
 from __future__ import annotations
@@ -31,10 +32,17 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
     "engine_torque": (-1000.0, 3000.0),
     "motor_torque": (-5000.0, 5000.0),
     "gear": (0.0, 20.0),
+    "yaw_rate": (-2.0, 2.0),
     "ambient_temperature": (220.0, 340.0),
     "ambient_pressure": (50_000.0, 120_000.0),
 }
 CHUNK = 20_000
+#: Mean |yaw_rate − wheels' yaw rate| (rad/s) above which ``check`` warns of an offset.
+YAW_OFFSET_WARN = math.radians(0.1)
+#: Below this speed (m/s) the wheels' yaw rate is too coarse to compare with.
+YAW_CHECK_MIN_MPS = 3.0
+
+WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -213,6 +221,79 @@ def sign_check(stats: dict[tuple[str, int], RoleStats]) -> float | None:
     return float(np.corrcoef(a, dv)[0, 1])
 
 
+def _series(st: RoleStats | None) -> tuple[np.ndarray, np.ndarray] | None:
+    if st is None or not st.ts:
+        return None
+    return np.concatenate(st.ts), np.concatenate(st.vals)
+
+
+@dataclass
+class YawCheck:
+    """``yaw_rate`` against the wheel speeds' yaw rate, both smoothed over 1 s, while moving."""
+
+    corr: float  #: correlation
+    offset: float  #: mean of yaw_rate − wheels, rad/s (an offset, or a tyre-radius mismatch)
+    scale_lo: float  #: yaw_rate per wheel yaw rate, LS of yaw on wheels (low: the wheels are noisy)
+    scale_hi: float  #: the same from the reverse regression (high: the yaw rate is noisy)
+    seconds: float  #: time compared
+
+
+def yaw_check(stats: dict[tuple[str, int], RoleStats], track_m: float) -> YawCheck | None:
+    """The yaw rate against ``(v_r − v_l)/track`` averaged over both axles; None if unknown.
+
+    A wrong sign shows as a negative correlation, a wrong unit as a scale far from 1 (the true
+    scale lies between the two regressions' slopes), an offset the ESC does not compensate as
+    a mean difference (it also holds ``ε·v/track`` of a left/right tyre-radius mismatch ε).
+    """
+    yaw = _series(stats.get(("yaw_rate", 0)))
+    wheels = [_series(stats.get((w, 0))) for w in WHEELS]
+    if yaw is None or any(w is None for w in wheels) or track_m <= 0:
+        return None
+    t0 = max([yaw[0][0], *(w[0][0] for w in wheels if w is not None)])
+    t1 = min([yaw[0][-1], *(w[0][-1] for w in wheels if w is not None)])
+    if t1 - t0 < 10:
+        return None
+    grid = np.arange(t0, t1, 0.01)  # finer than the frames: a coarser one aliases their noise
+    fl, fr, rl, rr = (np.interp(grid, *w) for w in wheels if w is not None)
+    n = 100
+    k = np.ones(n) / n
+    r = np.convolve(np.interp(grid, *yaw), k, "same")[n:-n]
+    rw = np.convolve(((fr - fl) + (rr - rl)) / (2.0 * track_m), k, "same")[n:-n]
+    v = (0.25 * (fl + fr + rl + rr))[n:-n]
+    moving = v >= YAW_CHECK_MIN_MPS
+    r, rw = r[moving], rw[moving]
+    if len(r) < 1000 or np.std(r) == 0 or np.std(rw) == 0:
+        return None
+    c = np.cov(rw, r)
+    return YawCheck(
+        corr=float(c[0, 1] / math.sqrt(c[0, 0] * c[1, 1])),
+        offset=float(np.mean(r - rw)),
+        scale_lo=float(c[0, 1] / c[0, 0]),
+        scale_hi=float(c[1, 1] / c[0, 1]),
+        seconds=0.01 * len(r),
+    )
+
+
+def _print_yaw_check(y: YawCheck) -> None:
+    lo, hi = sorted((y.scale_lo, y.scale_hi))
+    print(
+        f"yaw_rate vs the wheel speeds' (v_r - v_l)/track over {y.seconds:.0f} s moving: "
+        f"correlation {y.corr:+.2f}, scale {lo:.2f}..{hi:.2f}, "
+        f"yaw_rate - wheels {math.degrees(y.offset):+.2f} deg/s on average"
+    )
+    if y.corr < -0.3:
+        print("warning: yaw_rate turns the other way than the wheels: wrong sign? (scale: -1)")
+    elif y.corr > 0.3 and (hi < 0.5 or lo > 2.0):
+        print("warning: yaw_rate's scale against the wheel speeds is far from 1: check unit/scale")
+    if abs(y.offset) > YAW_OFFSET_WARN:
+        print(
+            f"warning: yaw_rate reads {math.degrees(y.offset):+.2f} deg/s off the wheel speeds: an "
+            "offset the ESC does not compensate (or a left/right tyre-radius mismatch). The wind "
+            "model learns an offset at standstills and while driving, but one above ~0.3 deg/s "
+            "costs accuracy (README); with a raw gyro set estimator.wind_model: false"
+        )
+
+
 def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError, load_config
     from canmass.core.decode import bind
@@ -306,6 +387,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"accelerometer vs d(vehicle_speed)/dt: correlation {corr:+.2f}")
         if corr < -0.3:
             print("warning: acceleration falls when the car speeds up: wrong sign? (scale: -1)")
+    yaw = yaw_check(stats, cfg.vehicle.track_width_m)
+    if yaw is not None:
+        _print_yaw_check(yaw)
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2
