@@ -80,6 +80,23 @@ def test_replay_ends_near_the_reference_mass_with_an_honest_uncertainty(replayed
     assert final.updates >= 2
 
 
+def test_a_raw_yaw_rate_costs_no_precision(replayed, frames, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """With KINEMATICS.YAW_RATE mapped the wind model is on, but one minute of freeway barely
+    turns the heading: the full model's honest (sandwich) std is ~3.5× the paper model's, so
+    the paper's model answers. Judged on the classical std alone, the switch was made and the
+    minute ended at 1730 ± 375 kg instead of 1800 ± 106."""
+
+    def add_yaw(doc: dict) -> None:
+        doc["signals"]["yaw_rate"] = {"message": "KINEMATICS", "signal": "YAW_RATE"}
+
+    pipe, out = _replay(_variant(tmp_path, add_yaw), frames)
+    assert pipe.estimator.n_inputs == 5
+    assert not pipe.estimator._wind_used
+    ref = replayed[1][-1]
+    assert out[-1].mass_kg == pytest.approx(ref.mass_kg, rel=1e-9)
+    assert out[-1].mass_std_kg == pytest.approx(ref.mass_std_kg, rel=1e-6)
+
+
 # --------------------------------------------------------------------------------------------
 # the quirks
 

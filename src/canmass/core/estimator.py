@@ -529,26 +529,54 @@ class MassEstimator:
     def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
         """``(x, classical covariance, noise correction C, keep)`` of the model in use, or None.
 
-        With extra columns (the wind model) the full model is used once its mass std (classical)
-        is at most ``WIND_STD_RATIO_MAX`` times that of the model's own columns, i.e. once the
-        heading has varied enough to tell the wind from the mass; until then (and on a straight
-        road for good) the paper's model answers, its ``x`` padded with zeros and ``keep`` naming
-        its columns. The switch is made once per solver (no flapping between the two)."""
+        With extra columns (the wind model) the full model is used once :meth:`_choose_model`
+        has switched to it; until then (and on a straight road for good) the paper's model
+        answers, its ``x`` padded with zeros and ``keep`` naming its columns."""
         full = self._full_solution()
         if self.n_inputs == N_INPUTS:
             return None if full is None else (*full, None)
         if full is not None and self._wind_used:
             return (*full, None)
         base = self._base_solution()
-        if full is not None:
-            var_f = float(full[1][MASS_INDEX, MASS_INDEX])
-            var_b = math.inf if base is None else float(base[1][MASS_INDEX, MASS_INDEX])
-            if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
-                self._wind_used = True
-                return (*full, None)
         if base is None:
             return None
         return (*(self._pad(m) for m in base), list(range(N_INPUTS)))
+
+    def _choose_model(self) -> None:
+        """Switch to the full model (the wind model's columns) once its honest mass variance
+        (the larger of classical and batch-means sandwich, as reported) is at most
+        ``WIND_STD_RATIO_MAX``² times that of the model's own columns fitted to the same rows,
+        i.e. once the heading has varied enough to tell the wind from the mass. Made once per
+        solver (no flapping between the two); called after each accepted batch."""
+        if self.n_inputs == N_INPUTS or self._wind_used:
+            return
+        full = self._full_solution()
+        if full is None:
+            return
+        var_f = self._honest_var(*full, None)
+        base = self._base_solution()
+        if base is None:
+            var_b = math.inf
+        else:
+            var_b = self._honest_var(*(self._pad(m) for m in base), list(range(N_INPUTS)))
+        if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
+            self._wind_used = True
+
+    def _honest_var(
+        self,
+        x: np.ndarray,
+        cov: np.ndarray,
+        corr: np.ndarray,
+        keep: list[int] | None,
+        groups: bool = True,
+    ) -> float:
+        """The mass variance :meth:`mass_std` reports for one solution (inf if none)."""
+        var = float(cov[MASS_INDEX, MASS_INDEX])
+        sandwich = self.stats.covariance(x, corr, groups, keep)
+        if sandwich is None:
+            return math.inf
+        var = max(var, float(sandwich[MASS_INDEX, MASS_INDEX]))
+        return var if var >= 0 and math.isfinite(var) else math.inf
 
     def _pad(self, m: np.ndarray) -> np.ndarray:
         """A vector or matrix of the model's own columns, zero-padded to all ``n_inputs``."""
@@ -906,18 +934,11 @@ class MassEstimator:
     def mass_std(self, groups: bool = True) -> float:
         """Honest 1-σ mass std: the larger of batch-means sandwich and classical; inf if none."""
         sol = self._solution()
-        if sol is None:
-            return math.inf
-        x, cov_classic, corr, keep = sol
-        var = float(cov_classic[MASS_INDEX, MASS_INDEX]) if cov_classic is not None else math.inf
-        cov = self.stats.covariance(x, corr, groups, keep)
-        if cov is None:
-            return math.inf
-        var = max(var, float(cov[MASS_INDEX, MASS_INDEX]))
-        return math.sqrt(var) if var >= 0 and math.isfinite(var) else math.inf
+        return math.inf if sol is None else math.sqrt(self._honest_var(*sol, groups))
 
     def _refresh(self) -> None:
         """Recompute mass, std and status after an accepted batch (state changes live here)."""
+        self._choose_model()
         sol = self._solution()
         if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
