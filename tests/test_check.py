@@ -206,6 +206,21 @@ def test_log_without_configured_frames_or_missing_role(tmp_path, capsys) -> None
     assert "vehicle_speed" in out
 
 
+def test_a_missing_optional_role_is_a_warning(tmp_path, capsys) -> None:
+    """The chain runs without the ambient roles (the config's environment) and the yaw rate
+    (no wind model): their absence from a log warns, and check still passes."""
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    d = Drive(duration_s=12.0)
+    ambient = db.get_message_by_name("Ambient").frame_id
+    msgs = [m for m in frames(cfg, db, simulate(cfg, d), d) if m.arbitration_id != ambient]
+    log = tmp_path / "noambient.log"
+    write_candump(log, msgs)
+    rc, out, err = _check(capsys, str(log))
+    assert rc == 0, err
+    assert "ambient_temperature: no frames of Ambient (0x3A0) (optional: the config's " in out
+
+
 def test_missing_log_is_one_line(capsys, tmp_path) -> None:
     rc, _, err = _check(capsys, str(tmp_path / "x.log"))
     assert rc == 2 and err.strip() == f"canmass check: {tmp_path / 'x.log'}: no such file"

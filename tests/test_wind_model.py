@@ -244,3 +244,48 @@ def test_yaw_offset_is_fitted_while_driving_despite_a_tyre_radius_mismatch() -> 
     assert st.yaw_offset == pytest.approx(b, abs=math.radians(0.15))  # its SE is 0.044 deg/s
     # without the speed term the mismatch would have been taken for an offset of ~1 deg/s
     assert abs(eps * 20.0 / reg.track) > math.radians(1.0)
+
+
+def test_a_missing_yaw_rate_holds_the_heading_and_costs_no_rows(tmp_path) -> None:
+    """yaw_rate is optional like the ambient roles: with its message (here a separate ESC
+    frame) absent the heading holds, every row is still used, the paper's model answers, as
+    with the wind model off; the stale ticks are counted. An outage of 60 s mid-drive costs no
+    rows either, and the estimate stays within 1 %."""
+    text = (ROOT / "dbc" / "canmass.dbc").read_text()
+    line = ' SG_ YawRate : 48|12@1- (0.1,0) [-204.8|204.7] "deg/s" CANMASS\n'
+    assert line in text
+    text = text.replace(line, "").replace(
+        "BO_ 416 WheelSpeeds",
+        f"BO_ 320 Esc: 8 ECU_ESP\n{line.replace('48|12', '0|12')}\nBO_ 416 WheelSpeeds",
+    )
+    (tmp_path / "esc.dbc").write_text(text)
+    doc = yaml.safe_load((ROOT / "config" / "canmass.yaml").read_text())
+    doc["dbc"] = "esc.dbc"
+    doc["signals"]["yaw_rate"] = {"message": "Esc", "signal": "YawRate"}
+    cfg = load_config(write_config(tmp_path, doc))
+    db = load_dbc(cfg.dbc).db
+    mass = 2038.0
+    res = simulate(cfg, mass_kg=mass, profile="high", duration_s=400.0, seed=5, db=db)
+    frames = list(res.frames)
+    assert sum(m.arbitration_id == 320 for m in frames) > 30_000
+    t0 = frames[0].timestamp
+
+    def run(cfg, frames):  # type: ignore[no-untyped-def]
+        p = Pipeline(cfg, db)
+        out = list(feed_batches(p, frames)) + p.finish()
+        return p, out[-1]
+
+    full, _ = run(cfg, frames)
+    gone = [m for m in frames if m.arbitration_id != 320]
+    p, e = run(cfg, gone)
+    q, e_off = run(_no_wind(cfg), gone)
+    assert p.counters["rows_used"] == q.counters["rows_used"] == full.counters["rows_used"]
+    assert p.counters["ticks_yaw_stale"] == p.counters["ticks"]
+    assert p._rstate.heading == 0.0 and not p.estimator._wind_used
+    assert e.mass_kg == pytest.approx(e_off.mass_kg, rel=1e-4)
+    assert abs(e.mass_kg / mass - 1) < 0.01
+    outage = [m for m in frames if m.arbitration_id != 320 or not 150 < m.timestamp - t0 < 210]
+    p, e = run(cfg, outage)
+    assert p.counters["rows_used"] == full.counters["rows_used"]
+    assert 5900 < p.counters["ticks_yaw_stale"] < 6100
+    assert abs(e.mass_kg / mass - 1) < 0.01, e

@@ -42,6 +42,13 @@ YAW_OFFSET_WARN = math.radians(0.1)
 #: Below this speed (m/s) the wheels' yaw rate is too coarse to compare with.
 YAW_CHECK_MIN_MPS = 3.0
 
+#: What the chain does without an optional role (``canmass.core.pipeline.OPTIONAL_ROLES``).
+OPTIONAL_EFFECT = {
+    "ambient_temperature": "the config's environment is used",
+    "ambient_pressure": "the config's environment is used",
+    "yaw_rate": "the heading holds, so the wind model stays off",
+}
+
 WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 
 
@@ -297,7 +304,7 @@ def _print_yaw_check(y: YawCheck) -> None:
 def main(args: argparse.Namespace) -> int:
     from canmass.config import ConfigError, load_config
     from canmass.core.decode import bind
-    from canmass.core.pipeline import used_roles
+    from canmass.core.pipeline import OPTIONAL_ROLES, used_roles
     from canmass.dbc import DbcError, load_config_dbc
     from canmass.shell.logs import LogError
 
@@ -362,10 +369,12 @@ def main(args: argparse.Namespace) -> int:
         used = st.role in roles
         if st.frames == 0:
             msg = f"{args.log}: {role}: no frames of {st.message} (0x{st.frame_id:X})"
-            if used:
-                log_errors.append(msg)
-            else:
+            if not used:
                 print(f"warning: {msg} (role not used by the chain)")
+            elif st.role in OPTIONAL_ROLES:
+                print(f"warning: {msg} (optional: {OPTIONAL_EFFECT[st.role]})")
+            else:
+                log_errors.append(msg)
             continue
         if st.short:
             print(f"warning: {role}: {st.short} frames too short for {st.signal}")

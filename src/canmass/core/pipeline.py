@@ -35,8 +35,9 @@ from canmass.core.regress import Regressor, RegressState, wind_on
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
 
-#: Roles that never invalidate a tick (a stale one falls back to the config's environment).
-OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure"})
+#: Roles whose staleness does not exclude a tick: NaN there instead (ambient: the config's
+#: environment is used; yaw_rate: the heading holds, counted in ``ticks_yaw_stale``).
+OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure", "yaw_rate"})
 STATE_VERSION = 1
 #: Frames stamped beyond this (s, absolute) are dropped as ``bad_timestamp`` (ticks are int64).
 MAX_TIMESTAMP_S = 1e12
@@ -181,6 +182,7 @@ class Pipeline:
             "rewinds": 0,
             "ticks": 0,
             "ticks_stale": 0,
+            "ticks_yaw_stale": 0,
             "rows": 0,
             "rows_used": 0,
         }
@@ -540,6 +542,8 @@ class Pipeline:
         roles, stale = self._roles(values, fresh)
         self.counters["ticks"] += len(k)
         self.counters["ticks_stale"] += int(np.count_nonzero(stale))
+        if "yaw_rate" in roles:
+            self.counters["ticks_yaw_stale"] += int(np.count_nonzero(np.isnan(roles["yaw_rate"])))
         ch, ev = self._regress.run(self._rstate, roles, stale)
         if self._fstate.zi is None:
             good = np.flatnonzero((ev & 1) == 0)

@@ -288,9 +288,10 @@ class Regressor:
         the heading more than a small true one. Until then, and without wheel speeds, the mean of
         the standstills is used (0 before the first). A standing car does not turn.
         """
-        yaw = np.where(np.isfinite(yaw), yaw, state.yaw_offset)
+        fresh = np.isfinite(yaw)
         still = np.abs(v) < YAW_STILL_MPS
-        self._fit_offset(state, yaw, v, still, wheels)
+        self._fit_offset(state, yaw, v, still & fresh, wheels)
+        yaw = np.where(fresh, yaw, state.yaw_offset)  # stale: no turn (the best guess)
         psi = integrate_heading(state.heading, yaw, ~still, state.yaw_offset, 1.0 / self.rate_hz)
         if len(psi):
             state.heading = float(psi[-1])
@@ -316,7 +317,7 @@ class Regressor:
         if wheels is not None:
             fl, fr, rl, rr = wheels
             yaw_w = ((fr - fl) + (rr - rl)) / (2.0 * self.track)
-            idx = np.flatnonzero((v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w))
+            idx = np.flatnonzero((v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w) & np.isfinite(yaw))
             if len(idx):
                 sums[:7] += _offset_terms(self._w_move, v[idx], yaw[idx] - yaw_w[idx])
         state.offset_sums = tuple(float(x) for x in sums)
