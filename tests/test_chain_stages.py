@@ -340,6 +340,29 @@ def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
     assert st.excluded_by == {"slip": 1, "cornering": 1}
 
 
+def test_gate_learns_a_left_right_tyre_mismatch() -> None:
+    """Left tyres 1 % smaller (they turn faster) read as a_y = 0.01·v²/track = 2.5 m/s² at
+    20 m/s on a straight road: every row is excluded as cornering until ``TYRE_MIN_ROWS``
+    calm rows have given the mismatch (their median), then only the real bend is."""
+    from canmass.core.gate import TYRE_MIN_ROWS
+
+    n = 10 * TYRE_MIN_ROWS + 6000  # ticks: the learning, then 60 s
+    f = _filtered(n)
+    f[:, CH["fl"]] *= 1.01
+    f[:, CH["rl"]] *= 1.01
+    bend = slice(n - 3000, n - 2500)  # a real left bend: a_y = 1.25 m/s² more
+    f[bend, CH["rr"]] += 0.1
+    s = GateSettings(startup_s=0, dilate_s=0.5, shift_dilate_s=0, lat_accel_max_mps2=0.6)
+    gate = Gate(s, 100, 10, driven_axle="front", track_width_m=1.6, wheels=True)
+    rows, st = _run_gate(gate, f, np.zeros(n, np.uint8), block=100)
+    learnt = 10 * TYRE_MIN_ROWS
+    assert rows.min() >= learnt - 100  # nothing before (the last block may complete it)
+    expected = [k for k in range(learnt, n, 10) if not n - 3000 <= k < n - 2500]
+    assert [k for k in rows.tolist() if k >= learnt] == expected
+    assert st.excluded_by["cornering"] >= TYRE_MIN_ROWS - 10 + 50  # learning, then the bend
+    assert np.nanmedian(st.lr_ratio) == pytest.approx(-0.01, rel=0.01)
+
+
 def test_gate_cornering_has_its_own_dilation() -> None:
     """Cornering alone is dilated by ``corner_dilate_s`` (default 0: tested on filtered wheel
     speeds); a tick that is cornering *and* braking keeps the full ``dilate_s``."""

@@ -27,3 +27,46 @@ def test_short_high_dynamics_drive_replays_within_1_percent(tmp_path: Path) -> N
         f"final estimate {final['mass_kg']:.0f} kg ({100 * err:+.2f} %, {final['status']}) "
         f"for a true {truth['mass_kg']:.0f} kg"
     )
+
+
+def test_a_one_percent_tyre_mismatch_costs_only_the_learning() -> None:
+    """Left tyres 1 % smaller than the right ones (wear, pressure, a new pair on one side): the
+    wheel-speed difference reads as up to 5 m/s² of cornering at speed. Without learning the
+    mismatch not one row of this drive was used (all "cornering"); now the first two minutes
+    of calm driving are lost and the drive still ends within 1 %."""
+    import can
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    ws = db.get_message_by_name("WheelSpeeds")
+    res = simulate(cfg, mass_kg=2038.0, profile="high", duration_s=400.0, seed=1, db=db)
+
+    def left_small(m: can.Message) -> can.Message:
+        if m.arbitration_id != ws.frame_id:
+            return m
+        d = ws.decode(m.data, decode_choices=False)
+        d["WheelSpeedFL"] *= 1.01
+        d["WheelSpeedRL"] *= 1.01
+        data = ws.encode(d, strict=False)
+        return can.Message(
+            timestamp=m.timestamp,
+            arbitration_id=m.arbitration_id,
+            is_extended_id=m.is_extended_id,
+            data=data,
+        )
+
+    def run(frames: list) -> tuple[Pipeline, float]:
+        p = Pipeline(cfg, db)
+        out = list(feed_batches(p, frames)) + p.finish()
+        return p, out[-1].mass_kg / 2038.0 - 1.0
+
+    clean, _ = run(list(res.frames))
+    p, err = run([left_small(m) for m in res.frames])
+    assert p.counters["rows_used"] > 0.6 * clean.counters["rows_used"], p.gate_stats
+    assert abs(err) < 0.01, err
+    print(f"rows used {p.counters['rows_used']} of clean {clean.counters['rows_used']}, {err:+.2%}")

@@ -2,7 +2,8 @@
 
 A 10 Hz row is used only when, on the filtered signals, |v| > v_min, |a_CAN| > a_min, the driven
 wheels' slip is below s_max and the lateral acceleration from the left/right wheel-speed
-difference (a_y ≈ v·(v_r − v_l)/track) is below its limit, and when no excluded *event* is near:
+difference (a_y ≈ v·(v_r − v_l − ε·v)/track, ε the tyres' left/right mismatch learnt while
+driving, :meth:`Gate.tyre_mismatch`) is below its limit, and when no excluded *event* is near:
 braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
 speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
 is extended by ``dilate_s`` after it (filter settling), except cornering, extended by
@@ -32,6 +33,11 @@ STANDSTILL_MPS = 0.5
 STANDSTILL_S = 2.0
 EV_SLIP = 128
 EV_CORNER = 256
+#: Left/right tyre mismatch (:meth:`Gate.tyre_mismatch`): rows kept (5 min at 10 Hz), needed
+#: before it is used, minimum speed.
+TYRE_RING = 6000
+TYRE_MIN_ROWS = 1200
+TYRE_MIN_MPS = 5.0
 
 #: Reason names of the event bits (for diagnostics).
 REASONS = {
@@ -61,6 +67,9 @@ class GateState:
     rows_used: int = 0
     still_ticks: int = 0  #: consecutive ticks at standstill so far
     excluded_by: dict[str, int] = field(default_factory=dict)
+    #: Recent ``(v_r − v_l)/v`` of calm moving rows (ring, ``Gate.tyre_mismatch``) and its fill.
+    lr_ratio: np.ndarray = field(default_factory=lambda: np.full(TYRE_RING, np.nan))
+    lr_next: int = 0
 
 
 class Gate:
@@ -108,9 +117,31 @@ class Gate:
         state.still_ticks = int(length[-1])
         return [float(x) for x in t[length == need]]
 
-    def events(self, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
+    def tyre_mismatch(
+        self, state: GateState, v: np.ndarray, diff: np.ndarray, ev: np.ndarray
+    ) -> float:
+        """The left/right rolling-radius mismatch ε of the wheels the lateral test uses.
+
+        Tyres differ (wear, pressure, a spare): a mismatch ε makes ``v_r − v_l`` read ε·v on a
+        straight road, i.e. a lateral acceleration ε·v²/track (0.3 % at 30 m/s: 1.7 m/s²),
+        which would exclude every fast row as cornering. ε is the median of ``(v_r − v_l)/v``
+        over the latest ``TYRE_RING`` calm rows (no raw event, v ≥ ``TYRE_MIN_MPS``): bends
+        are a minority there and do not move it much once minutes are in (over the first
+        half-minute of a winding drive it was off by 0.25 %, so it is 0 until ``TYRE_MIN_ROWS``
+        rows are in; on the simulated grid the gate then changes within the noise)."""
+        rows = np.flatnonzero((ev == 0) & (v >= TYRE_MIN_MPS))[:: self.every]
+        if len(rows):
+            r = (diff[rows] / v[rows])[-TYRE_RING:]
+            state.lr_ratio[(state.lr_next + np.arange(len(r))) % TYRE_RING] = r
+            state.lr_next += len(r)
+        if state.lr_next < TYRE_MIN_ROWS:
+            return 0.0
+        return float(np.nanmedian(state.lr_ratio))
+
+    def events(self, state: GateState, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
         """Raw event bits plus the filtered-signal events (speed, slip, cornering)."""
         s = self.s
+        raw = ev
         ev = ev.astype(np.uint16)
         v = f[:, CH["v"]]
         ev |= (np.abs(v) <= s.v_min_mps) * np.uint16(EV_SPEED)
@@ -127,7 +158,8 @@ class Gate:
                 left, right = fl, fr
             else:
                 left, right = (fl + rl) / 2, (fr + rr) / 2
-            lat = v * (right - left) / self.track
+            eps = self.tyre_mismatch(state, v, right - left, raw)
+            lat = v * (right - left - eps * v) / self.track
             ev |= (np.abs(lat) > s.lat_accel_max_mps2) * np.uint16(EV_CORNER)
         return ev
 
@@ -137,7 +169,7 @@ class Gate:
         """Gate one block of filtered ticks; return the final used rows (t, A, B)."""
         if len(k) == 0:
             return np.empty(0), np.empty((0, 3)), np.empty(0)
-        ev = self.events(f, ev)
+        ev = self.events(state, f, ev)
         shift = (ev & EV_SHIFT) != 0
         any_shift = bool(shift.any())
         rows = downsample.row_mask(k, self.every)
