@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from canmass.cli import main
 
 
@@ -29,11 +31,17 @@ def test_short_high_dynamics_drive_replays_within_1_percent(tmp_path: Path) -> N
     )
 
 
-def test_a_one_percent_tyre_mismatch_costs_only_the_learning() -> None:
-    """Left tyres 1 % smaller than the right ones (wear, pressure, a new pair on one side): the
-    wheel-speed difference reads as up to 5 m/s² of cornering at speed. Without learning the
-    mismatch not one row of this drive was used (all "cornering"); now the first two minutes
-    of calm driving are lost and the drive still ends within 1 %."""
+@pytest.mark.parametrize(
+    "factors",
+    [{"WheelSpeedFL": 1.01, "WheelSpeedRL": 1.01}, {"WheelSpeedFL": 1.08}],
+    ids=["left-1%", "spare-8%"],
+)
+def test_a_tyre_mismatch_costs_only_the_learning(factors: dict[str, float]) -> None:
+    """Left tyres 1 % smaller than the right ones (wear, pressure, a new pair on one side)
+    read as up to 5 m/s² of cornering at speed; a space-saver spare 8 % smaller on a driven
+    wheel (all-wheel drive) as 8 % slip. Without learning each wheel's scale not one row of
+    this drive was used (all "cornering", or "slip"); now the first two minutes of calm
+    driving are lost and the drive still ends within 1 %."""
     import can
 
     from canmass.config import load_config
@@ -46,18 +54,17 @@ def test_a_one_percent_tyre_mismatch_costs_only_the_learning() -> None:
     ws = db.get_message_by_name("WheelSpeeds")
     res = simulate(cfg, mass_kg=2038.0, profile="high", duration_s=400.0, seed=1, db=db)
 
-    def left_small(m: can.Message) -> can.Message:
+    def scaled(m: can.Message) -> can.Message:
         if m.arbitration_id != ws.frame_id:
             return m
         d = ws.decode(m.data, decode_choices=False)
-        d["WheelSpeedFL"] *= 1.01
-        d["WheelSpeedRL"] *= 1.01
-        data = ws.encode(d, strict=False)
+        for name, k in factors.items():
+            d[name] *= k
         return can.Message(
             timestamp=m.timestamp,
             arbitration_id=m.arbitration_id,
             is_extended_id=m.is_extended_id,
-            data=data,
+            data=ws.encode(d, strict=False),
         )
 
     def run(frames: list) -> tuple[Pipeline, float]:
@@ -66,7 +73,7 @@ def test_a_one_percent_tyre_mismatch_costs_only_the_learning() -> None:
         return p, out[-1].mass_kg / 2038.0 - 1.0
 
     clean, _ = run(list(res.frames))
-    p, err = run([left_small(m) for m in res.frames])
+    p, err = run([scaled(m) for m in res.frames])
     assert p.counters["rows_used"] > 0.6 * clean.counters["rows_used"], p.gate_stats
     assert abs(err) < 0.01, err
     print(f"rows used {p.counters['rows_used']} of clean {clean.counters['rows_used']}, {err:+.2%}")

@@ -2,8 +2,8 @@
 
 A 10 Hz row is used only when, on the filtered signals, |v| > v_min, |a_CAN| > a_min, the driven
 wheels' slip is below s_max and the lateral acceleration from the left/right wheel-speed
-difference (a_y ≈ v·(v_r − v_l − ε·v)/track, ε the tyres' left/right mismatch learnt while
-driving, :meth:`Gate.tyre_mismatch`) is below its limit, and when no excluded *event* is near:
+difference (a_y ≈ v·(v_r − v_l)/track, each wheel scaled by its tyre's rolling radius learnt
+while driving, :meth:`Gate.wheel_scales`) is below its limit, and when no excluded *event* is near:
 braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
 speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
 is extended by ``dilate_s`` after it (filter settling), except cornering, extended by
@@ -33,10 +33,11 @@ STANDSTILL_MPS = 0.5
 STANDSTILL_S = 2.0
 EV_SLIP = 128
 EV_CORNER = 256
-#: Left/right tyre mismatch (:meth:`Gate.tyre_mismatch`): rows kept (5 min at 10 Hz), needed
-#: before it is used, minimum speed.
+#: Tyre rolling-radius scales (:meth:`Gate.wheel_scales`): rows kept (10 min at 10 Hz), needed
+#: before they are used, rows between updates, minimum speed.
 TYRE_RING = 6000
 TYRE_MIN_ROWS = 1200
+TYRE_UPDATE_ROWS = 100
 TYRE_MIN_MPS = 5.0
 
 #: Reason names of the event bits (for diagnostics).
@@ -67,9 +68,12 @@ class GateState:
     rows_used: int = 0
     still_ticks: int = 0  #: consecutive ticks at standstill so far
     excluded_by: dict[str, int] = field(default_factory=dict)
-    #: Recent ``(v_r − v_l)/v`` of calm moving rows (ring, ``Gate.tyre_mismatch``) and its fill.
-    lr_ratio: np.ndarray = field(default_factory=lambda: np.full(TYRE_RING, np.nan))
-    lr_next: int = 0
+    #: Recent wheel speed / vehicle speed (fl, fr, rl, rr) of calm moving rows (a ring, see
+    #: ``Gate.wheel_scales``), the rows written so far, and the scales from them.
+    tyre_ratio: np.ndarray = field(default_factory=lambda: np.full((TYRE_RING, 4), np.nan))
+    tyre_rows: int = 0
+    tyre_scale: np.ndarray = field(default_factory=lambda: np.ones(4))
+    tyre_rows_at_scale: int = 0
 
 
 class Gate:
@@ -117,26 +121,31 @@ class Gate:
         state.still_ticks = int(length[-1])
         return [float(x) for x in t[length == need]]
 
-    def tyre_mismatch(
-        self, state: GateState, v: np.ndarray, diff: np.ndarray, ev: np.ndarray
-    ) -> float:
-        """The left/right rolling-radius mismatch ε of the wheels the lateral test uses.
+    def wheel_scales(self, state: GateState, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
+        """Each wheel's speed per vehicle speed on a straight road (fl, fr, rl, rr).
 
-        Tyres differ (wear, pressure, a spare): a mismatch ε makes ``v_r − v_l`` read ε·v on a
-        straight road, i.e. a lateral acceleration ε·v²/track (0.3 % at 30 m/s: 1.7 m/s²),
-        which would exclude every fast row as cornering. ε is the median of ``(v_r − v_l)/v``
-        over the latest ``TYRE_RING`` calm rows (no raw event, v ≥ ``TYRE_MIN_MPS``): bends
-        are a minority there and do not move it much once minutes are in (over the first
-        half-minute of a winding drive it was off by 0.25 %, so it is 0 until ``TYRE_MIN_ROWS``
-        rows are in; on the simulated grid the gate then changes within the noise)."""
+        Tyres differ in rolling radius (wear, pressure, a spare): 0.3 % between left and right
+        reads as a lateral acceleration of ε·v²/track, 1.7 m/s² at 30 m/s, and would exclude
+        every fast row as cornering; a small spare on a driven wheel reads as slip. The scale
+        is the median of wheel/vehicle speed over the latest ``TYRE_RING`` calm rows (no raw
+        event, v ≥ ``TYRE_MIN_MPS``): bends are a minority there and move it little once
+        minutes are in (over the first half-minute of a winding drive the left/right difference
+        was off by 0.25 %, so the scales are 1 until ``TYRE_MIN_ROWS`` rows are in), and the
+        driven wheels' traction slip is a few tenths of a per cent. It is recomputed every
+        ``TYRE_UPDATE_ROWS`` rows."""
+        v = f[:, CH["v"]]
         rows = np.flatnonzero((ev == 0) & (v >= TYRE_MIN_MPS))[:: self.every]
         if len(rows):
-            r = (diff[rows] / v[rows])[-TYRE_RING:]
-            state.lr_ratio[(state.lr_next + np.arange(len(r))) % TYRE_RING] = r
-            state.lr_next += len(r)
-        if state.lr_next < TYRE_MIN_ROWS:
-            return 0.0
-        return float(np.nanmedian(state.lr_ratio))
+            w = f[np.ix_(rows, [CH[x] for x in ("fl", "fr", "rl", "rr")])]
+            r = (w / v[rows, None])[-TYRE_RING:]
+            state.tyre_ratio[(state.tyre_rows + np.arange(len(r))) % TYRE_RING] = r
+            state.tyre_rows += len(r)
+            due = state.tyre_rows - state.tyre_rows_at_scale >= TYRE_UPDATE_ROWS
+            if state.tyre_rows >= TYRE_MIN_ROWS and due:
+                scale = np.nanmedian(state.tyre_ratio, axis=0)
+                state.tyre_scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+                state.tyre_rows_at_scale = state.tyre_rows
+        return state.tyre_scale
 
     def events(self, state: GateState, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
         """Raw event bits plus the filtered-signal events (speed, slip, cornering)."""
@@ -146,7 +155,9 @@ class Gate:
         v = f[:, CH["v"]]
         ev |= (np.abs(v) <= s.v_min_mps) * np.uint16(EV_SPEED)
         if self.wheels:
-            fl, fr, rl, rr = (f[:, CH[w]] for w in ("fl", "fr", "rl", "rr"))
+            scale = self.wheel_scales(state, f, raw)
+            names = ("fl", "fr", "rl", "rr")
+            fl, fr, rl, rr = (f[:, CH[w]] / c for w, c in zip(names, scale, strict=True))
             driven = {"front": (fl, fr), "rear": (rl, rr), "all": (fl, fr, rl, rr)}[self.axle]
             vref = np.maximum(np.abs(v), max(s.v_min_mps, 0.1))
             slip = np.max(np.abs(np.column_stack(driven) - v[:, None]), axis=1) / vref
@@ -158,8 +169,7 @@ class Gate:
                 left, right = fl, fr
             else:
                 left, right = (fl + rl) / 2, (fr + rr) / 2
-            eps = self.tyre_mismatch(state, v, right - left, raw)
-            lat = v * (right - left - eps * v) / self.track
+            lat = v * (right - left) / self.track
             ev |= (np.abs(lat) > s.lat_accel_max_mps2) * np.uint16(EV_CORNER)
         return ev
 
