@@ -343,8 +343,8 @@ def test_gate_slip_and_cornering_from_wheel_speeds() -> None:
 def test_gate_learns_a_left_right_tyre_mismatch() -> None:
     """Left tyres 1 % smaller (they turn faster) read as a_y = 0.01·v²/track = 2.5 m/s² at
     20 m/s on a straight road: every row is excluded as cornering until ``TYRE_MIN_ROWS``
-    calm rows have given each wheel's scale (the median of wheel/vehicle speed), then only the
-    real bend is."""
+    calm rows have given the mismatch (the median of the right − left speed per vehicle speed),
+    then only the real bend is."""
     from canmass.core.gate import TYRE_MIN_ROWS
 
     n = 10 * TYRE_MIN_ROWS + 6000  # ticks: the learning, then 60 s
@@ -361,7 +361,8 @@ def test_gate_learns_a_left_right_tyre_mismatch() -> None:
     expected = [k for k in range(learnt, n, 10) if not n - 3000 <= k < n - 2500]
     assert [k for k in rows.tolist() if k >= learnt] == expected
     assert st.excluded_by["cornering"] >= TYRE_MIN_ROWS - 10 + 50  # learning, then the bend
-    np.testing.assert_allclose(st.tyre_scale, [1.01, 1.0, 1.01, 1.0], rtol=1e-9)
+    np.testing.assert_allclose(st.tyre_scale, np.array([1.01, 1.0, 1.01, 1.0]) / 1.005)
+    assert st.tyre_lr == pytest.approx(-0.01)  # the rear (free) axle: right − left
 
 
 def test_gate_cornering_has_its_own_dilation() -> None:

@@ -2,8 +2,8 @@
 
 A 10 Hz row is used only when, on the filtered signals, |v| > v_min, |a_CAN| > a_min, the driven
 wheels' slip is below s_max and the lateral acceleration from the left/right wheel-speed
-difference (a_y ≈ v·(v_r − v_l)/track, each wheel scaled by its tyre's rolling radius learnt
-while driving, :meth:`Gate.wheel_scales`) is below its limit, and when no excluded *event* is near:
+difference (a_y ≈ v·(v_r − v_l − ε·v)/track, ε the tyres' left/right mismatch learnt while
+driving, :meth:`Gate.wheel_scales`) is below its limit, and when no excluded *event* is near:
 braking (any brake source), gear 0 (open clutch / neutral), an invalid gear, a stale input, a
 speed too low for the force model, slip or cornering. Because the low-pass is causal, each event
 is extended by ``dilate_s`` after it (filter settling), except cornering, extended by
@@ -19,6 +19,7 @@ candidate rows until ``shift_dilate_s`` of later ticks have been seen.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +74,7 @@ class GateState:
     tyre_ratio: np.ndarray = field(default_factory=lambda: np.full((TYRE_RING, 4), np.nan))
     tyre_rows: int = 0
     tyre_scale: np.ndarray = field(default_factory=lambda: np.ones(4))
+    tyre_lr: float = 0.0  #: median (v_r − v_l)/v of the wheels the lateral test uses
     tyre_rows_at_scale: int = 0
 
 
@@ -122,16 +124,18 @@ class Gate:
         return [float(x) for x in t[length == need]]
 
     def wheel_scales(self, state: GateState, f: np.ndarray, ev: np.ndarray) -> np.ndarray:
-        """Each wheel's speed per vehicle speed on a straight road (fl, fr, rl, rr).
+        """Each tyre's rolling-radius scale against the others (fl, fr, rl, rr) for the slip
+        test; updates ``state.tyre_lr``, the left/right mismatch ε for the lateral test.
 
-        Tyres differ in rolling radius (wear, pressure, a spare): 0.3 % between left and right
-        reads as a lateral acceleration of ε·v²/track, 1.7 m/s² at 30 m/s, and would exclude
-        every fast row as cornering; a small spare on a driven wheel reads as slip. The scale
-        is the median of wheel/vehicle speed over the latest ``TYRE_RING`` calm rows (no raw
-        event, v ≥ ``TYRE_MIN_MPS``): bends are a minority there and move it little once
-        minutes are in (over the first half-minute of a winding drive the left/right difference
-        was off by 0.25 %, so the scales are 1 until ``TYRE_MIN_ROWS`` rows are in), and the
-        driven wheels' traction slip is a few tenths of a per cent. It is recomputed every
+        Tyres differ in rolling radius (wear, pressure, a spare): ε = 0.3 % between left and
+        right reads as a lateral acceleration of ε·v²/track, 1.7 m/s² at 30 m/s, and would
+        exclude every fast row as cornering; a small spare on a driven wheel reads as slip.
+        Both come from the latest ``TYRE_RING`` calm rows (no raw event, v ≥ ``TYRE_MIN_MPS``)
+        of wheel/vehicle speed: the scale is each wheel's median over the median of the four
+        (the common traction slip of all-wheel drive stays a slip), ε the median of the
+        lateral test's own right − left difference. Bends are a minority there and move them
+        little once minutes are in (over the first half-minute of a winding drive ε was off by
+        0.25 %, so nothing is corrected until ``TYRE_MIN_ROWS`` rows are in). Recomputed every
         ``TYRE_UPDATE_ROWS`` rows."""
         v = f[:, CH["v"]]
         rows = np.flatnonzero((ev == 0) & (v >= TYRE_MIN_MPS))[:: self.every]
@@ -143,7 +147,11 @@ class Gate:
             due = state.tyre_rows - state.tyre_rows_at_scale >= TYRE_UPDATE_ROWS
             if state.tyre_rows >= TYRE_MIN_ROWS and due:
                 scale = np.nanmedian(state.tyre_ratio, axis=0)
-                state.tyre_scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+                scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+                state.tyre_scale = scale / np.median(scale)
+                left, right = self._sides(*state.tyre_ratio.T)
+                lr = float(np.nanmedian(right - left))
+                state.tyre_lr = lr if math.isfinite(lr) else 0.0
                 state.tyre_rows_at_scale = state.tyre_rows
         return state.tyre_scale
 
@@ -156,22 +164,27 @@ class Gate:
         ev |= (np.abs(v) <= s.v_min_mps) * np.uint16(EV_SPEED)
         if self.wheels:
             scale = self.wheel_scales(state, f, raw)
-            names = ("fl", "fr", "rl", "rr")
-            fl, fr, rl, rr = (f[:, CH[w]] / c for w, c in zip(names, scale, strict=True))
+            wheels = [f[:, CH[w]] for w in ("fl", "fr", "rl", "rr")]
+            fl, fr, rl, rr = (w / c for w, c in zip(wheels, scale, strict=True))
             driven = {"front": (fl, fr), "rear": (rl, rr), "all": (fl, fr, rl, rr)}[self.axle]
             vref = np.maximum(np.abs(v), max(s.v_min_mps, 0.1))
             slip = np.max(np.abs(np.column_stack(driven) - v[:, None]), axis=1) / vref
             ev |= (slip > s.slip_max) * np.uint16(EV_SLIP)
-            # the free-rolling axle sees the yaw rate best; all-wheel drive: both axles
-            if self.axle == "front":
-                left, right = rl, rr
-            elif self.axle == "rear":
-                left, right = fl, fr
-            else:
-                left, right = (fl + rl) / 2, (fr + rr) / 2
-            lat = v * (right - left) / self.track
+            left, right = self._sides(*wheels)
+            lat = v * (right - left - state.tyre_lr * v) / self.track
             ev |= (np.abs(lat) > s.lat_accel_max_mps2) * np.uint16(EV_CORNER)
         return ev
+
+    def _sides(
+        self, fl: np.ndarray, fr: np.ndarray, rl: np.ndarray, rr: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right wheel speed of the lateral test: the free-rolling axle sees the yaw
+        rate best; all-wheel drive: both axles."""
+        if self.axle == "front":
+            return rl, rr
+        if self.axle == "rear":
+            return fl, fr
+        return (fl + rl) / 2, (fr + rr) / 2
 
     def run(
         self, state: GateState, k: np.ndarray, t: np.ndarray, f: np.ndarray, ev: np.ndarray
