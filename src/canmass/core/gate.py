@@ -38,7 +38,7 @@ EV_CORNER = 256
 #: before they are used, rows between updates, minimum speed.
 TYRE_RING = 6000
 TYRE_MIN_ROWS = 1200
-TYRE_UPDATE_ROWS = 100
+TYRE_UPDATE_ROWS = 600
 TYRE_MIN_MPS = 5.0
 
 #: Reason names of the event bits (for diagnostics).
@@ -146,11 +146,12 @@ class Gate:
             state.tyre_rows += len(r)
             due = state.tyre_rows - state.tyre_rows_at_scale >= TYRE_UPDATE_ROWS
             if state.tyre_rows >= TYRE_MIN_ROWS and due:
-                scale = np.nanmedian(state.tyre_ratio, axis=0)
+                ratio = state.tyre_ratio[: min(state.tyre_rows, TYRE_RING)]
+                scale = np.median(ratio, axis=0)
                 scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
                 state.tyre_scale = scale / np.median(scale)
-                left, right = self._sides(*state.tyre_ratio.T)
-                lr = float(np.nanmedian(right - left))
+                left, right = self._sides(*ratio.T)
+                lr = float(np.median(right - left))
                 state.tyre_lr = lr if math.isfinite(lr) else 0.0
                 state.tyre_rows_at_scale = state.tyre_rows
         return state.tyre_scale
