@@ -206,13 +206,18 @@ def scan_log(path: str, plan: Any) -> tuple[Any, dict[tuple[str, int], RoleStats
     return log, stats, unknown
 
 
+def _series(st: RoleStats | None) -> tuple[np.ndarray, np.ndarray] | None:
+    if st is None or not st.ts:
+        return None
+    return np.concatenate(st.ts), np.concatenate(st.vals)
+
+
 def sign_check(stats: dict[tuple[str, int], RoleStats]) -> float | None:
     """Correlation of the accelerometer with dv/dt (both smoothed over ~1 s); None if unknown."""
-    acc, v = stats.get(("acceleration", 0)), stats.get(("vehicle_speed", 0))
-    if acc is None or v is None or not acc.ts or not v.ts:
+    acc, v = _series(stats.get(("acceleration", 0))), _series(stats.get(("vehicle_speed", 0)))
+    if acc is None or v is None:
         return None
-    ta, va = np.concatenate(acc.ts), np.concatenate(acc.vals)
-    tv, vv = np.concatenate(v.ts), np.concatenate(v.vals)
+    (ta, va), (tv, vv) = acc, v
     t0, t1 = max(ta[0], tv[0]), min(ta[-1], tv[-1])
     if t1 - t0 < 10:
         return None
@@ -226,12 +231,6 @@ def sign_check(stats: dict[tuple[str, int], RoleStats]) -> float | None:
     if np.std(a) == 0 or np.std(dv) == 0:
         return None
     return float(np.corrcoef(a, dv)[0, 1])
-
-
-def _series(st: RoleStats | None) -> tuple[np.ndarray, np.ndarray] | None:
-    if st is None or not st.ts:
-        return None
-    return np.concatenate(st.ts), np.concatenate(st.vals)
 
 
 @dataclass
@@ -252,20 +251,23 @@ def yaw_check(stats: dict[tuple[str, int], RoleStats], track_m: float) -> YawChe
     scale lies between the two regressions' slopes), an offset the ESC does not compensate as
     a mean difference (it also holds ``ε·v/track`` of a left/right tyre-radius mismatch ε).
     """
+    from canmass.core.regress import wheel_yaw_rate
+
     yaw = _series(stats.get(("yaw_rate", 0)))
-    wheels = [_series(stats.get((w, 0))) for w in WHEELS]
-    if yaw is None or any(w is None for w in wheels) or track_m <= 0:
+    found = [_series(stats.get((w, 0))) for w in WHEELS]
+    wheels = [w for w in found if w is not None]
+    if yaw is None or len(wheels) < len(WHEELS) or track_m <= 0:
         return None
-    t0 = max([yaw[0][0], *(w[0][0] for w in wheels if w is not None)])
-    t1 = min([yaw[0][-1], *(w[0][-1] for w in wheels if w is not None)])
+    t0 = max([yaw[0][0], *(w[0][0] for w in wheels)])
+    t1 = min([yaw[0][-1], *(w[0][-1] for w in wheels)])
     if t1 - t0 < 10:
         return None
     grid = np.arange(t0, t1, 0.01)  # finer than the frames: a coarser one aliases their noise
-    fl, fr, rl, rr = (np.interp(grid, *w) for w in wheels if w is not None)
+    fl, fr, rl, rr = (np.interp(grid, *w) for w in wheels)
     n = 100
     k = np.ones(n) / n
     r = np.convolve(np.interp(grid, *yaw), k, "same")[n:-n]
-    rw = np.convolve(((fr - fl) + (rr - rl)) / (2.0 * track_m), k, "same")[n:-n]
+    rw = np.convolve(wheel_yaw_rate(fl, fr, rl, rr, track_m), k, "same")[n:-n]
     v = (0.25 * (fl + fr + rl + rr))[n:-n]
     moving = v >= YAW_CHECK_MIN_MPS
     r, rw = r[moving], rw[moving]

@@ -538,9 +538,7 @@ class MassEstimator:
         if full is not None and self._wind_used:
             return (*full, None)
         base = self._base_solution()
-        if base is None:
-            return None
-        return (*(self._pad(m) for m in base), list(range(N_INPUTS)))
+        return None if base is None else self._padded(base)
 
     def _choose_model(self) -> None:
         """Switch to the full model (the wind model's columns) once its honest mass variance
@@ -555,10 +553,7 @@ class MassEstimator:
             return
         var_f = self._honest_var(*full, None)
         base = self._base_solution()
-        if base is None:
-            var_b = math.inf
-        else:
-            var_b = self._honest_var(*(self._pad(m) for m in base), list(range(N_INPUTS)))
+        var_b = math.inf if base is None else self._honest_var(*self._padded(base))
         if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
             self._wind_used = True
 
@@ -577,6 +572,13 @@ class MassEstimator:
             return math.inf
         var = max(var, float(sandwich[MASS_INDEX, MASS_INDEX]))
         return var if var >= 0 and math.isfinite(var) else math.inf
+
+    def _padded(
+        self, base: tuple[np.ndarray, np.ndarray, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+        """:meth:`_base_solution` as :meth:`_solution` gives it: padded, ``keep`` its columns."""
+        x, cov, corr = (self._pad(m) for m in base)
+        return x, cov, corr, list(range(N_INPUTS))
 
     def _pad(self, m: np.ndarray) -> np.ndarray:
         """A vector or matrix of the model's own columns, zero-padded to all ``n_inputs``."""

@@ -41,6 +41,9 @@ TYRE_MIN_ROWS = 1200
 TYRE_UPDATE_ROWS = 600
 TYRE_MIN_MPS = 5.0
 
+#: Filtered channels of the wheel speeds fl, fr, rl, rr.
+WHEEL_COLS = [CH[w] for w in ("fl", "fr", "rl", "rr")]
+
 #: Reason names of the event bits (for diagnostics).
 REASONS = {
     1: "stale",
@@ -140,7 +143,7 @@ class Gate:
         v = f[:, CH["v"]]
         rows = np.flatnonzero((ev == 0) & (v >= TYRE_MIN_MPS))[:: self.every]
         if len(rows):
-            w = f[np.ix_(rows, [CH[x] for x in ("fl", "fr", "rl", "rr")])]
+            w = f[np.ix_(rows, WHEEL_COLS)]
             r = (w / v[rows, None])[-TYRE_RING:]
             state.tyre_ratio[(state.tyre_rows + np.arange(len(r))) % TYRE_RING] = r
             state.tyre_rows += len(r)
@@ -165,7 +168,7 @@ class Gate:
         ev |= (np.abs(v) <= s.v_min_mps) * np.uint16(EV_SPEED)
         if self.wheels:
             scale = self.wheel_scales(state, f, raw)
-            wheels = [f[:, CH[w]] for w in ("fl", "fr", "rl", "rr")]
+            wheels = [f[:, j] for j in WHEEL_COLS]
             fl, fr, rl, rr = (w / c for w, c in zip(wheels, scale, strict=True))
             driven = {"front": (fl, fr), "rear": (rl, rr), "all": (fl, fr, rl, rr)}[self.axle]
             vref = np.maximum(np.abs(v), max(s.v_min_mps, 0.1))

@@ -125,6 +125,13 @@ def wind_regressors(
     return k * np.cos(psi), k * np.sin(psi)
 
 
+def wheel_yaw_rate(
+    fl: np.ndarray, fr: np.ndarray, rl: np.ndarray, rr: np.ndarray, track_m: float
+) -> np.ndarray:
+    """The wheel speeds' yaw rate, ``(v_r − v_l)/track`` averaged over both axles (rad/s)."""
+    return ((fr - fl) + (rr - rl)) / (2.0 * track_m)
+
+
 def _offset_terms(w: float, v: np.ndarray, d: np.ndarray) -> np.ndarray:
     """One kind of tick's share of the yaw-offset fit's sums (``RegressState.offset_sums[:7]``):
     weight ``w`` each, speeds ``v``, differences ``d``."""
@@ -315,8 +322,7 @@ class Regressor:
             sums[:7] += _offset_terms(self._w_still, np.zeros(len(ys)), ys)
             sums[7:] += (len(ys), float(ys.sum()))
         if wheels is not None:
-            fl, fr, rl, rr = wheels
-            yaw_w = ((fr - fl) + (rr - rl)) / (2.0 * self.track)
+            yaw_w = wheel_yaw_rate(*wheels, self.track)
             idx = np.flatnonzero((v >= YAW_FIT_MIN_MPS) & np.isfinite(yaw_w) & np.isfinite(yaw))
             if len(idx):
                 sums[:7] += _offset_terms(self._w_move, v[idx], yaw[idx] - yaw_w[idx])
