@@ -129,3 +129,85 @@ def test_progress_is_a_fraction(tmp_path, msgs) -> None:
             seen.append(log.progress())
     assert all(p is not None and 0 <= p <= 1 for p in seen)
     assert seen == sorted(seen)
+
+
+#: Every line form candump -L writes (and python-can reads), with the ones it rejects.
+CANDUMP_FORMS = [
+    "(1700000000.000100) can0 1A0#B215781573158315",
+    "(1700000000.000200) vcan0 12345678#0102",  # extended id
+    "(1700000000.000300) can0 00000123#01",  # extended by its 8 digits, small value
+    "(1700000000.000400) can0 123#",  # no data
+    "(1700000000.000500) can0 123#R",  # remote
+    "(1700000000.000600) can0 123#R4",  # remote with a length
+    "(1700000000.000700) can0 123##1" + "11" * 12,  # CAN FD, bit rate switch
+    "(1700000000.000800) can0 123##3AABB",  # CAN FD, BRS and ESI
+    "(1700000000.000900) can0 20000080#0000000000000000",  # an error frame
+    "(1700000000.001000) can0 20000004#0000000000000000",  # error flag without bus error
+    "(1700000000.001100) 1 0D0#0500000000000000",  # numeric channel
+    "(1700000000.001200) can0 0D0#05000000 R",  # direction suffixes
+    "(1700000000.001300) can0 0D0#05000000 T",
+    "(1700000000.001400) can0 0D0#05000000 t",
+    "(1700000000.001500) can0 0D0#050",  # odd digit count (python-can reads it)
+    "   ",
+    "(1700000000.001600) can0 0D0#0G",  # malformed from here on
+    "(1700000000.001700) can0 0D0",
+    "(1700000000.001800) can0 0D0#00 X",
+    "(1700000000.001900) can0",
+    "(x) can0 0D0#00",
+]
+MSG_FIELDS = (
+    "timestamp",
+    "arbitration_id",
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "channel",
+    "dlc",
+    "data",
+    "is_fd",
+    "is_rx",
+    "bitrate_switch",
+    "error_state_indicator",
+)
+
+
+def _python_can(line: str) -> can.Message | None:
+    """python-can's own reading of one line (None: blank), or the exception it raises."""
+    import io
+
+    from can.io.canutils import CanutilsLogReader
+
+    return next(iter(CanutilsLogReader(io.StringIO(line))), None)
+
+
+def _fields(m: can.Message) -> list:
+    return [(k, type(getattr(m, k)), getattr(m, k)) for k in MSG_FIELDS]
+
+
+def test_candump_fast_path_reads_every_line_as_python_can_does(tmp_path) -> None:
+    expected = []
+    rejected = 0
+    for line in CANDUMP_FORMS:
+        try:
+            m = _python_can(line)
+        except Exception:
+            rejected += 1
+            continue
+        if m is not None:
+            expected.append(m)
+    assert rejected == 5 and len(expected) == 15  # the list above is what it says
+    path = tmp_path / "forms.log"
+    path.write_text("\n".join(CANDUMP_FORMS) + "\n")
+    log = TolerantLog(path)
+    got = list(log)
+    assert [_fields(m) for m in got] == [_fields(m) for m in expected]
+    assert all(type(m) is can.Message for m in got)
+    assert log.stats.frames == 15 and log.stats.malformed == 5
+    assert log.stats.examples[0].startswith(f"line {CANDUMP_FORMS.index('   ') + 2}:")
+
+
+def test_candump_fast_path_matches_python_can_on_the_real_log() -> None:
+    want = list(can.LogReader(str(RAV4_LOG)))
+    got = list(TolerantLog(RAV4_LOG))
+    assert len(got) == len(want) == 53800
+    assert all(_fields(a) == _fields(b) for a, b in zip(got, want, strict=True))
