@@ -107,6 +107,13 @@ class SignalSource:
     scale: float = 1.0
     offset: float = 0.0
     unit: str | None = None
+    #: How late the signal is, s: a frame sent at ``t`` carries the quantity at ``t - delay_s``
+    #: (an ECU's filtering or computation; negative: it leads). The chain aligns it back.
+    delay_s: float = 0.0
+
+
+#: Largest |delay_s| a signal source may declare, s.
+MAX_SIGNAL_DELAY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -330,9 +337,9 @@ class _Reader:
 
 def _parse_source(r: _Reader, role: str, entry: Any, key: str) -> SignalSource | None:
     if not isinstance(entry, Mapping):
-        r.err(key, "must be a mapping {message, signal, scale, offset, unit}")
+        r.err(key, "must be a mapping {message, signal, scale, offset, unit, delay_s}")
         return None
-    r.unknown_keys(entry, key, {"message", "signal", "scale", "offset", "unit"})
+    r.unknown_keys(entry, key, {"message", "signal", "scale", "offset", "unit", "delay_s"})
     ok = True
     for k in ("message", "signal"):
         if not isinstance(entry.get(k), str) or not entry.get(k):
@@ -340,6 +347,7 @@ def _parse_source(r: _Reader, role: str, entry: Any, key: str) -> SignalSource |
             ok = False
     scale = r.number(entry, "scale", key, 1.0)
     offset = r.number(entry, "offset", key, 0.0)
+    delay = r.number(entry, "delay_s", key, 0.0, lo=-MAX_SIGNAL_DELAY_S, hi=MAX_SIGNAL_DELAY_S)
     unit = entry.get("unit")
     if unit is not None:
         if not isinstance(unit, str):
@@ -367,7 +375,25 @@ def _parse_source(r: _Reader, role: str, entry: Any, key: str) -> SignalSource |
         1.0 if scale is None else scale,
         0.0 if offset is None else offset,
         unit,
+        0.0 if delay is None else delay,
     )
+
+
+def _check_message_delays(r: _Reader, signals: Mapping[str, tuple[SignalSource, ...]]) -> None:
+    """The signals of one message arrive in one frame: they must declare the same delay."""
+    first: dict[str, tuple[str, float]] = {}
+    for role, srcs in signals.items():
+        for i, src in enumerate(srcs):
+            key = f"signals.{role}" + (f"[{i}]" if len(srcs) > 1 else "")
+            if src.message not in first:
+                first[src.message] = (key, src.delay_s)
+            elif first[src.message][1] != src.delay_s:
+                other, d = first[src.message]
+                r.err(
+                    f"{key}.delay_s",
+                    f"{src.delay_s:g} s, but {other} of the same message {src.message} has "
+                    f"{d:g} s (the signals of one frame arrive together; give them one delay)",
+                )
 
 
 def parse_config(data: Any, path: Path) -> Config:
@@ -430,6 +456,7 @@ def parse_config(data: Any, path: Path) -> Config:
     for role in FORCE_MODELS[model]:
         if role not in sig:
             r.err(f"signals.{role}", f"is required by force model {model}")
+    _check_message_delays(r, signals)
 
     # vehicle
     v = r.mapping(top.get("vehicle"), "vehicle")

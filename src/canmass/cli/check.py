@@ -5,7 +5,9 @@ dimension, the force model's roles must be present, vehicle values plausible, an
 message must carry Mass, MassStd, Status and Counter. Errors print as ``FILE:KEY: reason`` and
 exit 2; warnings are printed and do not fail. With a LOG: per role, the frames found, their rate,
 the frames that fail to decode and the range of the SI values (a wrong unit or sign shows here),
-the accelerometer against d(vehicle_speed)/dt and the yaw rate against the wheel speeds.
+the accelerometer against d(vehicle_speed)/dt, the yaw rate against the wheel speeds, and the
+timing of the force's torque and of the accelerometer (``lag_check``: a signal that arrives late
+biases the mass; ``delay_s`` aligns it).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import itertools
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,6 +53,19 @@ OPTIONAL_EFFECT = {
 }
 
 WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+
+#: Band (Hz) in which ``lag_check`` compares two signals: above the slow changes of grade and
+#: cruise, up to about twice the chain's 1 Hz filter cut-off (what the rows contain).
+LAG_BAND_HZ = (0.2, 2.0)
+#: Largest lag searched, s.
+LAG_MAX_S = 0.5
+#: A lag is reported as measured when the peak correlation reaches this and the two halves of
+#: the log agree within ``LAG_AGREE_S``; it is worth a warning beyond ``LAG_WARN_S``.
+LAG_MIN_CORR = 0.5
+LAG_AGREE_S = 0.02
+LAG_WARN_S = 0.02
+#: Moving time (s, at >= ``YAW_CHECK_MIN_MPS``, brake released) a lag needs.
+LAG_MIN_S = 30.0
 
 
 def add_parser(subparsers: Any) -> None:
@@ -283,6 +299,133 @@ def yaw_check(stats: dict[tuple[str, int], RoleStats], track_m: float) -> YawChe
     )
 
 
+@dataclass
+class LagCheck:
+    """How much later a signal follows a reference, from the peak of their cross-correlation in
+    ``LAG_BAND_HZ`` while moving with the brake released (positive: the signal is late)."""
+
+    lag_s: float
+    corr: float  #: the correlation at the peak
+    halves: tuple[float, float]  #: the lag in each half of the moving time
+    seconds: float  #: moving time compared
+
+    @property
+    def measured(self) -> bool:
+        lo, hi = sorted(self.halves)
+        return self.corr >= LAG_MIN_CORR and hi - lo <= LAG_AGREE_S
+
+
+def _band(x: np.ndarray, rate_hz: float) -> np.ndarray:
+    from scipy import signal
+
+    sos = signal.butter(2, LAG_BAND_HZ, "bandpass", fs=rate_hz, output="sos")
+    return signal.sosfiltfilt(sos, x)
+
+
+def _peak_lag(
+    x: np.ndarray, y: np.ndarray, idx: np.ndarray, lags: np.ndarray
+) -> tuple[float, float]:
+    """The lag (samples, parabolic between the best three) maximising corr(x[t + l], y[t])."""
+    yi = y[idx]
+    c = np.array([np.dot(x[idx + lag], yi) for lag in lags])
+    c /= np.sqrt(np.dot(yi, yi) * np.array([np.dot(x[idx + lag], x[idx + lag]) for lag in lags]))
+    i = int(np.argmax(c))
+    if 0 < i < len(c) - 1:
+        den = c[i - 1] - 2 * c[i] + c[i + 1]
+        frac = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
+        return float(lags[i] + frac), float(c[i])
+    return float(lags[i]), float(c[i])
+
+
+def lag_check(
+    late: tuple[np.ndarray, np.ndarray],
+    ref: tuple[np.ndarray, np.ndarray],
+    speed: tuple[np.ndarray, np.ndarray],
+    brakes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+    *,
+    differentiate_ref: bool = False,
+    rate_hz: float = 100.0,
+) -> LagCheck | None:
+    """The lag of ``late`` behind ``ref`` (each ``(t, value)``, t already corrected by declared
+    delays); ``differentiate_ref`` compares with d(ref)/dt (the accelerometer with the speed).
+    None when the log has less than ``LAG_MIN_S`` of moving time."""
+    series = [late, ref, speed, *brakes]
+    t0 = max(s[0][0] for s in series)
+    t1 = min(s[0][-1] for s in series)
+    if t1 - t0 < LAG_MIN_S:
+        return None
+    grid = np.arange(t0, t1, 1.0 / rate_hz)
+    x = np.interp(grid, *late)
+    y = np.interp(grid, *ref)
+    if differentiate_ref:
+        y = np.gradient(y, 1.0 / rate_hz)
+    x, y = _band(x, rate_hz), _band(y, rate_hz)
+    ok = np.interp(grid, *speed) >= YAW_CHECK_MIN_MPS
+    for brake in brakes:
+        ok &= np.interp(grid, *brake) < 0.5
+    m = round(LAG_MAX_S * rate_hz)
+    edge = max(m, int(2 * rate_hz))  # the band-pass's start-up at either end
+    ok[:edge] = ok[-edge:] = False
+    idx = np.flatnonzero(ok)
+    if len(idx) < LAG_MIN_S * rate_hz:
+        return None
+    lags = np.arange(-m, m + 1)
+    lag, corr = _peak_lag(x, y, idx, lags)
+    half = len(idx) // 2
+    h1, _ = _peak_lag(x, y, idx[:half], lags)
+    h2, _ = _peak_lag(x, y, idx[half:], lags)
+    return LagCheck(lag / rate_hz, corr, (h1 / rate_hz, h2 / rate_hz), len(idx) / rate_hz)
+
+
+def timing_checks(
+    cfg: Any, stats: dict[tuple[str, int], RoleStats]
+) -> list[tuple[str, str, LagCheck]]:
+    """(what, message to delay, lag) for the force's torque against the accelerometer and the
+    accelerometer against d(vehicle_speed)/dt; the declared ``delay_s`` already applied."""
+    from canmass.config import FORCE_MODELS
+
+    def series(role: str, i: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+        s = _series(stats.get((role, i)))
+        if s is None or len(s[0]) < 2:
+            return None
+        d = cfg.signals[role][i].delay_s
+        return (s[0] - d, s[1]) if d else s
+
+    speed, acc = series("vehicle_speed"), series("acceleration")
+    if speed is None or acc is None:
+        return []
+    found = [series("brake", i) for i in range(len(cfg.signals.get("brake", ())))]
+    brakes = [b for b in found if b is not None]
+    out = []
+    torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
+    tq = series(torque) if torque else None
+    if torque and tq is not None:
+        lag = lag_check(tq, acc, speed, brakes)
+        if lag is not None:
+            out.append((f"{torque} vs acceleration", cfg.signals[torque][0].message, lag))
+    lag = lag_check(acc, speed, speed, brakes, differentiate_ref=True)
+    if lag is not None:
+        out.append(
+            ("acceleration vs d(vehicle_speed)/dt", cfg.signals["acceleration"][0].message, lag)
+        )
+    return out
+
+
+def _print_lag(what: str, message: str, lag: LagCheck, declared: float) -> None:
+    h1, h2 = lag.halves
+    print(
+        f"timing of {what} over {lag.seconds:.0f} s moving: peak correlation {lag.corr:.2f} at "
+        f"{1000 * lag.lag_s:+.0f} ms (halves {1000 * h1:+.0f} / {1000 * h2:+.0f} ms)"
+        + (f", after the declared delay_s {declared:g}" if declared else "")
+    )
+    if lag.measured and abs(lag.lag_s) > LAG_WARN_S:
+        word = "late" if lag.lag_s > 0 else "early"
+        print(
+            f"warning: {message} arrives {1000 * abs(lag.lag_s):.0f} ms {word}: it biases the "
+            f"mass in dynamic driving; give its signals delay_s: {declared + lag.lag_s:.3f}"
+        )
+
+
 def _print_yaw_check(y: YawCheck) -> None:
     lo, hi = sorted((y.scale_lo, y.scale_hi))
     print(
@@ -401,6 +544,9 @@ def main(args: argparse.Namespace) -> int:
     yaw = yaw_check(stats, cfg.vehicle.track_width_m)
     if yaw is not None:
         _print_yaw_check(yaw)
+    for what, message, lag in timing_checks(cfg, stats):
+        role = "acceleration" if what.startswith("acceleration") else what.split()[0]
+        _print_lag(what, message, lag, cfg.signals[role][0].delay_s)
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2

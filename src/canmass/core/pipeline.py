@@ -53,6 +53,7 @@ class _Slot:
     cols: tuple[int, ...]  #: aligner column of each codec (-1: not used)
     group: int = 0  #: the aligner group of this message
     use: list[int] | None = None  #: codecs in use (None: all)
+    delay: float = 0.0  #: the message's declared signal delay (``delay_s``), s
     ts: list[float] = field(default_factory=list)
     data: list[Any] = field(default_factory=list)
     frames: int = 0
@@ -118,11 +119,22 @@ class Pipeline:
             cols = tuple(self._col.get(c.key, -1) for c in mp.codecs)
             if any(c >= 0 for c in cols):
                 use = [j for j, col in enumerate(cols) if col >= 0]
+                role, i = mp.codecs[use[0]].key
                 self._slots[fid] = _Slot(
-                    mp, cols, group=len(groups), use=None if len(use) == len(cols) else use
+                    mp,
+                    cols,
+                    group=len(groups),
+                    use=None if len(use) == len(cols) else use,
+                    delay=cfg.signals[role][i].delay_s,
                 )
                 groups.append([c for c in cols if c >= 0])
         self._align = AlignState(self.rate, timeouts, groups)
+        # declared delays: samples are aligned at (frame time - delay), so ticks wait for the
+        # latest signal (``_lag``) and ages count from the frame times
+        self._col_delay = np.zeros(len(keys))
+        for sl in self._slots.values():
+            self._col_delay[groups[sl.group]] = sl.delay
+        self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
         self.ids = frozenset(self._slots)
         #: id -> (pending timestamps, pending payloads, extended?): the per-frame lookup
         self._hot = {fid: (sl.ts, sl.data, sl.plan.extended) for fid, sl in self._slots.items()}
@@ -247,7 +259,7 @@ class Pipeline:
             pend += 1
             if pend >= maxp:
                 self._last_ts = last
-                self._advance(self._tick_ceil(last))
+                self._advance(self._tick_ceil(last - self._lag))
                 pend = 0
         self._last_ts = last
         self._pending = pend
@@ -278,7 +290,7 @@ class Pipeline:
         if not abs(now) < MAX_TIMESTAMP_S:
             now = self.last_data_ts if self.last_data_ts is not None else 0.0
         if self._k_next is not None and self._last_ts > -math.inf:
-            self._advance(self._tick_ceil(min(now, self._last_ts)))
+            self._advance(self._tick_ceil(min(now, self._last_ts) - self._lag))
         est = self.estimator.estimate(now)
         if self._k_next is not None and self._stale_at(now):
             return Estimate(now, est.mass_kg, est.mass_std_kg, Status.STALE, est.updates)
@@ -414,7 +426,7 @@ class Pipeline:
                 self.counters["rewinds"] += 1
             self._start_segment(ts)
             return True
-        self._advance(self._tick_ceil(ts))
+        self._advance(self._tick_ceil(ts - self._lag))
         while self._next_boundary <= ts:
             out.append(self._boundary_estimate(self._next_boundary))
             self._next_boundary += self.period
@@ -451,8 +463,8 @@ class Pipeline:
             if slot.ts:
                 for c in slot.cols:
                     if c >= 0:
-                        newest[c] = max(newest[c], slot.ts[-1])
-        age = t - newest
+                        newest[c] = max(newest[c], slot.ts[-1] - slot.delay)
+        age = t - newest - self._col_delay
         return bool(np.any(self._required & (age > self._align.timeouts_s + 1e-9)))
 
     def _boundary_estimate(self, t: float) -> Estimate:
@@ -488,7 +500,8 @@ class Pipeline:
             ok = blk.ok if use is None else blk.ok[:, use]
             if not ok.all():
                 vals = np.where(ok, vals, np.nan)
-            add_group_samples(self._align, slot.group, blk.ts, vals)
+            ts_al = blk.ts - slot.delay if slot.delay else blk.ts
+            add_group_samples(self._align, slot.group, ts_al, vals)
             for c_val, jm in self._noise_taps.get(slot.plan.frame_id, ()):
                 self.noise.add(jm, blk.ts, vals[:, c_val])
         self._pending = 0

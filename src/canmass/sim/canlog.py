@@ -314,7 +314,9 @@ def encode_drive(
         period = cycle_time_s(msg, roles)
         periods[name] = period
         t, latency = frame_times(seed, msg.frame_id, period, duration, loss)
-        j = np.clip(((t - latency) / DT).astype(np.int64), 0, len(drive.t) - 1)
+        # a declared signal delay (the same for every signal of a frame) is simulated as such
+        delay = configured[0][1].delay_s  # type: ignore[attr-defined]
+        j = np.clip(((t - latency - delay) / DT).astype(np.int64), 0, len(drive.t) - 1)
         n = len(t)
         raw: dict[str, np.ndarray] = {}
         for sig in msg.signals:

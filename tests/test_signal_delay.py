@@ -1,0 +1,152 @@
+"""Signal delays: a torque that arrives late biases the mass; ``delay_s`` aligns it, and
+``canmass check`` measures it (simulated drives with a known delay, the real RAV4 minute)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from canmass.cli import main
+from canmass.config import ConfigError, load_config
+from canmass.core.pipeline import Pipeline, feed_batches
+from canmass.dbc import load_dbc
+from chain_synth import ROOT, default_doc, write_config
+
+TORQUE_MSG = "EngineTorque"
+DELAY_S = 0.1
+RAV4_LOG = ROOT / "tests" / "data" / "real" / "rav4_seg40_bus0.candump.log"
+RAV4_CFG = ROOT / "config" / "examples" / "toyota_rav4.yaml"
+
+
+def _with_delay(doc: dict, message: str, delay: float) -> dict:
+    for entry in doc["signals"].values():
+        for src in entry if isinstance(entry, list) else [entry]:
+            if src["message"] == message:
+                src["delay_s"] = delay
+    return doc
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> dict:
+    """A 300 s sporty drive whose EngineTorque frames carry the torque of 100 ms before: the
+    simulator honours a config's delay_s, so the config that declares it wrote the log."""
+    from canmass.sim import simulate
+
+    tmp = tmp_path_factory.mktemp("delay")
+    delayed = write_config(tmp, _with_delay(default_doc(), TORQUE_MSG, DELAY_S), "delayed.yaml")
+    cfg = load_config(delayed)
+    res = simulate(cfg, mass_kg=2038.0, profile="high", duration_s=300.0, seed=1)
+    log = tmp / "delayed.log"
+    res.write(log)
+    plain = simulate(load_config(None), mass_kg=2038.0, profile="high", duration_s=300.0, seed=1)
+    plain_log = tmp / "plain.log"
+    plain.write(plain_log)
+    return {"cfg": delayed, "log": log, "plain_log": plain_log, "frames": list(res.frames)}
+
+
+def _final_error(cfg_path: Path | None, frames: list) -> tuple[float, float]:
+    cfg = load_config(cfg_path)
+    db = load_dbc(cfg.dbc).db
+    p = Pipeline(cfg, db)
+    est = (list(feed_batches(p, frames)) + p.finish())[-1]
+    assert p.counters["late"] == 0
+    return est.mass_kg / 2038.0 - 1.0, est.mass_std_kg / 2038.0
+
+
+def test_a_declared_delay_removes_the_bias(drive) -> None:
+    """Unaligned, a 100 ms late torque reads +2.07 % ± 0.84 %; declared, -0.01 % ± 0.15 %."""
+    err_plain, std_plain = _final_error(None, drive["frames"])
+    err, std = _final_error(drive["cfg"], drive["frames"])
+    print(f"unaligned {err_plain:+.2%} ± {std_plain:.2%}, aligned {err:+.2%} ± {std:.2%}")
+    assert err_plain > 0.01  # the log does carry the delay, and it matters
+    assert abs(err) < 0.005
+    assert std < std_plain
+
+
+def test_check_measures_the_delay_and_says_what_to_declare(drive, capsys) -> None:
+    assert main(["check", str(drive["log"])]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("timing of clutch_torque"))
+    lag_ms = float(line.split(" at ")[1].split(" ms")[0])
+    assert 80 <= lag_ms <= 120, line
+    warn = re.search(rf"warning: {TORQUE_MSG} arrives (\d+) ms late.*delay_s: ([-0-9.]+)", out)
+    assert warn, out
+    assert abs(float(warn.group(2)) - lag_ms / 1000) < 1e-3
+
+    assert main(["check", "--config", str(drive["cfg"]), str(drive["log"])]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("timing of clutch_torque"))
+    assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+    assert "after the declared delay_s 0.1" in line
+    assert "arrives" not in out
+
+
+def test_check_finds_no_delay_where_there_is_none(drive, capsys) -> None:
+    assert main(["check", str(drive["plain_log"])]) == 0
+    out = capsys.readouterr().out
+    timing = [x for x in out.splitlines() if x.startswith("timing of")]
+    assert len(timing) == 2, out  # torque vs acceleration, acceleration vs speed
+    for line in timing:
+        assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+    assert "arrives" not in out
+
+
+def test_the_real_rav4_torque_leads_the_accelerometer(tmp_path, capsys) -> None:
+    """ETQREAL (the ECU's engine torque) leads KINEMATICS.ACCEL_X by ~64 ms on the real minute
+    (the driveline's lag behind the engine, or the accelerometer's filter); the example config
+    declares it. Without the declaration check says so, and the replay's std is larger."""
+    assert main(["check", "--config", str(RAV4_CFG), str(RAV4_LOG)]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("timing of engine_torque"))
+    assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+    assert "arrives" not in out
+
+    doc = yaml.safe_load(RAV4_CFG.read_text())
+    doc["dbc"] = str((RAV4_CFG.parent / doc["dbc"]).resolve())
+    doc["signals"]["engine_torque"].pop("delay_s")
+    bare = write_config(tmp_path, doc)
+    assert main(["check", "--config", str(bare), str(RAV4_LOG)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: GAS_PEDAL arrives" in out and "ms early" in out
+
+    import can
+
+    frames = list(can.LogReader(str(RAV4_LOG)))
+    stds = []
+    for path in (RAV4_CFG, bare):
+        cfg = load_config(path)
+        p = Pipeline(cfg, load_dbc(cfg.dbc).db)
+        est = (list(feed_batches(p, frames)) + p.finish())[-1]
+        assert 1702 <= est.mass_kg <= 1882
+        stds.append(est.mass_std_kg)
+    print(f"RAV4 std aligned {stds[0]:.0f} kg, unaligned {stds[1]:.0f} kg")
+    assert stds[0] < 0.85 * stds[1]
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        (
+            lambda d: d["signals"]["clutch_torque"].update(delay_s=2.0),
+            "signals.clutch_torque.delay_s: must be <= 1, got 2",
+        ),
+        (
+            lambda d: d["signals"]["clutch_torque"].update(delay_s="50ms"),
+            "signals.clutch_torque.delay_s: must be a number, got '50ms'",
+        ),
+        (
+            lambda d: d["signals"]["clutch_torque"].update(delay_s=0.05),
+            "of the same message EngineTorque has 0.05 s",
+        ),
+    ],
+)
+def test_delay_mistakes_are_named(tmp_path, edit, expected: str) -> None:
+    doc = default_doc()
+    edit(doc)
+    with pytest.raises(ConfigError) as exc:
+        load_config(write_config(tmp_path, doc))
+    errors = [str(p) for p in exc.value.problems if p.severity == "error"]
+    assert any(expected in e for e in errors), errors
