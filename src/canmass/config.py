@@ -131,6 +131,10 @@ class Vehicle:
     track_width_m: float = 1.6
     mass_prior_kg: float | None = None
     name: str = ""
+    #: Body pitch per longitudinal acceleration, deg per g (+: the nose rises when accelerating
+    #: and dives when braking). A body-mounted accelerometer tilts with it and reads
+    #: ``a + g·sin(α + θ)``, θ = radians(k)·a/g, i.e. ``radians(k)·a`` too much (1.7 % per °/g).
+    pitch_gradient_deg_per_g: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -502,6 +506,8 @@ def parse_config(data: Any, path: Path) -> Config:
         track_width_m=r.number(v, "track_width_m", p, 1.6, lo=0.5, hi=4.0) or 1.6,
         mass_prior_kg=prior,
         name=str(v.get("name", top.get("name", ""))),
+        pitch_gradient_deg_per_g=r.number(v, "pitch_gradient_deg_per_g", p, 0.0, lo=-5.0, hi=5.0)
+        or 0.0,
     )
 
     env_m = r.mapping(top.get("environment"), "environment")

@@ -84,6 +84,15 @@ def air_density(pressure_pa: np.ndarray | float, temperature_k: np.ndarray | flo
     return pressure_pa / (R_DRY_AIR * temperature_k)
 
 
+def pitch_corrected(a_can: np.ndarray, a_x: np.ndarray, gradient_deg_per_g: float) -> np.ndarray:
+    """The accelerometer without the body's pitch (beyond eq. 14): a body pitching by
+    θ = radians(k)·a_x/g tilts the sensor, which reads ``a_x + g·sin(α + θ)``; to first order
+    that is ``radians(k)·a_x`` too much, removed here (k: ``pitch_gradient_deg_per_g``)."""
+    if not gradient_deg_per_g:
+        return a_can
+    return a_can - math.radians(gradient_deg_per_g) * a_x
+
+
 def sin_grade(a_can: np.ndarray, a_x: np.ndarray) -> np.ndarray:
     """Road grade from the accelerometer, eq. (14) solved for α: sin α = (a_CAN − a_x) / g."""
     return np.clip((a_can - a_x) / G, -1.0, 1.0)
@@ -175,6 +184,7 @@ class Regressor:
         self.radius = veh.wheel_radius_m
         self.eta = veh.drivetrain_efficiency
         self.area = veh.frontal_area_m2
+        self.pitch = veh.pitch_gradient_deg_per_g
         self.final = veh.final_drive_ratio
         self.has_gear = cfg.has("gear")
         self.ratios = np.array((0.0, *veh.gear_ratios))  # index = gear number, 0 = neutral
@@ -254,7 +264,7 @@ class Regressor:
         if "brake" in roles:
             ev |= (roles["brake"] != 0) * np.uint8(EV_BRAKE)
         rho = self.density(roles, n)
-        out[:, CH["acc"]] = acc
+        out[:, CH["acc"]] = pitch_corrected(acc, dvdt, self.pitch)
         out[:, CH["dvdt"]] = dvdt
         out[:, CH["drag"]] = drag_regressor(rho, self.area, v)
         out[:, CH["B"]] = regression_output(force, m_rot, dvdt)

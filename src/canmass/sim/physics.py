@@ -22,9 +22,10 @@ along-road part changes in bends) plus Ornstein-Uhlenbeck gusts and a few discre
 with cornering resistance, lateral acceleration and the matching left/right wheel speeds; wheel
 spin on hard accelerations in ``high`` (12 % of the drive force lost, 6–15 % slip); an
 accelerometer mounting bias of ~0.02 m/s² and a residual yaw-rate offset of up to 0.1 °/s (an
-ESC's compensated signal; the yaw rate itself is v·κ). Not modelled: body pitch, dynamic axle
-load transfer, speed-dependent rolling resistance, torque-converter slip, clutch slip beyond
-launches.
+ESC's compensated signal; the yaw rate itself is v·κ). Body pitch, quasi-static, when the
+vehicle declares ``pitch_gradient_deg_per_g`` (default 0: none). Not modelled: pitch dynamics,
+dynamic axle load transfer, speed-dependent rolling resistance, torque-converter slip, clutch
+slip beyond launches.
 """
 
 from __future__ import annotations
@@ -177,6 +178,8 @@ class Drive:
     wind_steady_mps: float
     road: Road = field(repr=False)
     info: dict = field(default_factory=dict)
+    #: body pitch per longitudinal acceleration, deg per g (the vehicle's; see ``a_can``)
+    pitch_gradient_deg_per_g: float = 0.0
 
     @property
     def yaw_rate(self) -> np.ndarray:
@@ -185,8 +188,10 @@ class Drive:
 
     @property
     def a_can(self) -> np.ndarray:
-        """What an ideal accelerometer reads: a + g sin α (eq. 14), plus its mounting bias."""
-        return accelerometer(self.a, self.grade, self.accel_bias)
+        """What an ideal accelerometer reads: a + g sin α (eq. 14), plus its mounting bias; on a
+        body that pitches (``pitch_gradient_deg_per_g``, quasi-static) a + g sin(α + θ)."""
+        theta = math.radians(self.pitch_gradient_deg_per_g) * self.a / G
+        return accelerometer(self.a, self.grade + theta, self.accel_bias)
 
     def model_residual(self, cfg: Config) -> np.ndarray:
         """F_road − F_brake − eq. 11 with the true parameters and still air, without cornering.
@@ -808,4 +813,5 @@ def simulate_drive(cfg: Config, spec: DriveSpec) -> Drive:
         wind_steady_mps=w_steady if "wind" in on else 0.0,
         road=road,
         info=info,
+        pitch_gradient_deg_per_g=veh.pitch_gradient_deg_per_g,
     )
