@@ -47,6 +47,11 @@ def drive(tmp_path_factory) -> dict:
     return {"cfg": delayed, "log": log, "plain_log": plain_log, "frames": list(res.frames)}
 
 
+def _lag_ms(line: str) -> float:
+    """The lag of a ``timing of ...`` line of canmass check, ms."""
+    return float(line.split(" at ")[1].split(" ms")[0])
+
+
 def _final_error(cfg_path: Path | None, frames: list) -> tuple[float, float]:
     cfg = load_config(cfg_path)
     db = load_dbc(cfg.dbc).db
@@ -69,8 +74,8 @@ def test_a_declared_delay_removes_the_bias(drive) -> None:
 def test_check_measures_the_delay_and_says_what_to_declare(drive, capsys) -> None:
     assert main(["check", str(drive["log"])]) == 0
     out = capsys.readouterr().out
-    line = next(x for x in out.splitlines() if x.startswith("timing of clutch_torque"))
-    lag_ms = float(line.split(" at ")[1].split(" ms")[0])
+    line = next(x for x in out.splitlines() if x.startswith("timing of the force"))
+    lag_ms = _lag_ms(line)
     assert 80 <= lag_ms <= 120, line
     warn = re.search(rf"warning: {TORQUE_MSG} arrives (\d+) ms late.*delay_s: ([-0-9.]+)", out)
     assert warn, out
@@ -78,8 +83,8 @@ def test_check_measures_the_delay_and_says_what_to_declare(drive, capsys) -> Non
 
     assert main(["check", "--config", str(drive["cfg"]), str(drive["log"])]) == 0
     out = capsys.readouterr().out
-    line = next(x for x in out.splitlines() if x.startswith("timing of clutch_torque"))
-    assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+    line = next(x for x in out.splitlines() if x.startswith("timing of the force"))
+    assert abs(_lag_ms(line)) <= 20, line
     assert "after the declared delay_s 0.1" in line
     assert "arrives" not in out
 
@@ -90,18 +95,19 @@ def test_check_finds_no_delay_where_there_is_none(drive, capsys) -> None:
     timing = [x for x in out.splitlines() if x.startswith("timing of")]
     assert len(timing) == 2, out  # torque vs acceleration, acceleration vs speed
     for line in timing:
-        assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+        assert abs(_lag_ms(line)) <= 20, line
     assert "arrives" not in out
 
 
 def test_the_real_rav4_torque_leads_the_accelerometer(tmp_path, capsys) -> None:
-    """ETQREAL (the ECU's engine torque) leads KINEMATICS.ACCEL_X by ~64 ms on the real minute
-    (the driveline's lag behind the engine, or the accelerometer's filter); the example config
-    declares it. Without the declaration check says so, and the replay's std is larger."""
+    """ETQREAL (the ECU's engine torque) leads KINEMATICS.ACCEL_X on the real minute: the force
+    is ~57 ms ahead (the driveline's lag behind the engine, or the accelerometer's filter); the
+    example config declares 60 ms, after which check finds it aligned, and the replay's std is
+    smaller than without the declaration."""
     assert main(["check", "--config", str(RAV4_CFG), str(RAV4_LOG)]) == 0
     out = capsys.readouterr().out
-    line = next(x for x in out.splitlines() if x.startswith("timing of engine_torque"))
-    assert abs(float(line.split(" at ")[1].split(" ms")[0])) <= 20, line
+    line = next(x for x in out.splitlines() if x.startswith("timing of the force (engine_torque)"))
+    assert abs(_lag_ms(line)) <= 20, line
     assert "arrives" not in out
 
     doc = yaml.safe_load(RAV4_CFG.read_text())
@@ -110,7 +116,8 @@ def test_the_real_rav4_torque_leads_the_accelerometer(tmp_path, capsys) -> None:
     bare = write_config(tmp_path, doc)
     assert main(["check", "--config", str(bare), str(RAV4_LOG)]) == 0
     out = capsys.readouterr().out
-    assert "warning: GAS_PEDAL arrives" in out and "ms early" in out
+    line = next(x for x in out.splitlines() if x.startswith("timing of the force (engine_torque)"))
+    assert -90 <= _lag_ms(line) <= -40, line
 
     import can
 

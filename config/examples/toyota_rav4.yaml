@@ -49,11 +49,12 @@ environment:                     # comma2k19 drive: I-280, California, August, 0
   air_pressure_pa: 101000
 
 signals:
-  # Nm, the ECU's actual engine torque. It leads the accelerometer by 64 ms over the real
-  # minute (canmass check: peak correlation 0.84 at -64 ms, halves -64 / -60 ms): the driveline's
-  # lag behind the engine or the accelerometer's filter. Declared, the minute's std falls from
-  # 106 to 75 kg (1800 -> 1809 kg).
-  engine_torque: {message: GAS_PEDAL, signal: ETQREAL, delay_s: -0.064}
+  # Nm, the ECU's actual engine torque. It leads the accelerometer (the driveline's lag behind
+  # the engine, or the accelerometer's filter): over the real minute canmass check finds the
+  # force T*omega/v 57 ms ahead (peak correlation 0.86; halves -47 / -81 ms, a log too short
+  # for the halves to agree, so no warning), and the replay's std is smallest at 100-120 ms
+  # (55 kg). Declared conservatively as 60 ms: std 106 -> 80 kg, mass 1800 -> 1807 kg.
+  engine_torque: {message: GAS_PEDAL, signal: ETQREAL, delay_s: -0.06}
   engine_speed: {message: ENGINE_RPM, signal: RPM}              # rpm
   vehicle_speed: {message: SPEED, signal: SPEED}                # km/h
   acceleration: {message: KINEMATICS, signal: ACCEL_X, scale: -1}  # m/s^2, + = braking there

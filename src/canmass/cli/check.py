@@ -380,8 +380,8 @@ def lag_check(
 def timing_checks(
     cfg: Any, stats: dict[tuple[str, int], RoleStats]
 ) -> list[tuple[str, str, LagCheck]]:
-    """(what, message to delay, lag) for the force's torque against the accelerometer and the
-    accelerometer against d(vehicle_speed)/dt; the declared ``delay_s`` already applied."""
+    """(what, the role whose message is late, lag) for the force against the accelerometer and
+    the accelerometer against d(vehicle_speed)/dt; the declared ``delay_s`` already applied."""
     from canmass.config import FORCE_MODELS
 
     def series(role: str, i: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
@@ -398,17 +398,57 @@ def timing_checks(
     brakes = [b for b in found if b is not None]
     out = []
     torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
-    tq = series(torque) if torque else None
-    if torque and tq is not None:
-        lag = lag_check(tq, acc, speed, brakes)
+    force = _force_series(cfg, series) if torque else None
+    if torque and force is not None:
+        lag = lag_check(force, acc, speed, brakes)
         if lag is not None:
-            out.append((f"{torque} vs acceleration", cfg.signals[torque][0].message, lag))
+            out.append((f"the force ({torque}) vs acceleration", torque, lag))
     lag = lag_check(acc, speed, speed, brakes, differentiate_ref=True)
     if lag is not None:
-        out.append(
-            ("acceleration vs d(vehicle_speed)/dt", cfg.signals["acceleration"][0].message, lag)
-        )
+        out.append(("acceleration vs d(vehicle_speed)/dt", "acceleration", lag))
     return out
+
+
+def _force_series(cfg: Any, series: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """The force model's tractive force at the torque's frame times (the other roles held or
+    interpolated there): its timing is the torque message's, its shape the force's (a gear
+    change moves the force, not the clutch torque)."""
+    from canmass.core import regress
+
+    veh = cfg.vehicle
+    model = cfg.force_model
+    tq = series("clutch_torque" if model == "clutch_torque" else f"{model.split('_')[0]}_torque")
+    if tq is None:
+        return None
+    t, torque = tq
+    if model == "clutch_torque":
+        gear = series("gear")
+        if gear is None or not veh.gear_ratios:
+            return None
+        i = np.searchsorted(gear[0], t, side="right") - 1  # the gear held at each torque frame
+        g = np.where(i >= 0, np.rint(gear[1][np.maximum(i, 0)]), 0).astype(np.int64)
+        ratios = np.array((0.0, *veh.gear_ratios))
+        ratio = np.where((g >= 0) & (g < len(ratios)), ratios[np.clip(g, 0, len(ratios) - 1)], 0.0)
+        f = regress.tractive_force_clutch(
+            torque, ratio, veh.final_drive_ratio, veh.drivetrain_efficiency, veh.wheel_radius_m
+        )
+    elif model == "engine_power":
+        omega, v = series("engine_speed"), series("vehicle_speed")
+        if omega is None or v is None:
+            return None
+        f = regress.tractive_force_engine_power(
+            torque,
+            np.interp(t, *omega),
+            np.interp(t, *v),
+            veh.drivetrain_efficiency,
+            max(cfg.gate.v_min_mps, 1.0),
+        )
+    else:
+        ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
+        f = regress.tractive_force_motor(
+            torque, ratio, veh.drivetrain_efficiency, veh.wheel_radius_m
+        )
+    return t, f
 
 
 def _print_lag(what: str, message: str, lag: LagCheck, declared: float) -> None:
@@ -544,9 +584,9 @@ def main(args: argparse.Namespace) -> int:
     yaw = yaw_check(stats, cfg.vehicle.track_width_m)
     if yaw is not None:
         _print_yaw_check(yaw)
-    for what, message, lag in timing_checks(cfg, stats):
-        role = "acceleration" if what.startswith("acceleration") else what.split()[0]
-        _print_lag(what, message, lag, cfg.signals[role][0].delay_s)
+    for what, role, lag in timing_checks(cfg, stats):
+        src = cfg.signals[role][0]
+        _print_lag(what, src.message, lag, src.delay_s)
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2
