@@ -45,13 +45,6 @@ YAW_OFFSET_WARN = math.radians(0.1)
 #: Below this speed (m/s) the wheels' yaw rate is too coarse to compare with.
 YAW_CHECK_MIN_MPS = 3.0
 
-#: What the chain does without an optional role (``canmass.core.pipeline.OPTIONAL_ROLES``).
-OPTIONAL_EFFECT = {
-    "ambient_temperature": "the config's environment is used",
-    "ambient_pressure": "the config's environment is used",
-    "yaw_rate": "the heading holds, so the wind model stays off",
-}
-
 WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 
 #: Band (Hz) in which ``lag_check`` compares two signals: above the slow changes of grade and
@@ -557,7 +550,7 @@ def main(args: argparse.Namespace) -> int:
             if not used:
                 print(f"warning: {msg} (role not used by the chain)")
             elif st.role in OPTIONAL_ROLES:
-                print(f"warning: {msg} (optional: {OPTIONAL_EFFECT[st.role]})")
+                print(f"warning: {msg} (optional: {OPTIONAL_ROLES[st.role]})")
             else:
                 log_errors.append(msg)
             continue

@@ -35,9 +35,13 @@ from canmass.core.regress import Regressor, RegressState, wind_on
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
 
-#: Roles whose staleness does not exclude a tick: NaN there instead (ambient: the config's
-#: environment is used; yaw_rate: the heading holds, counted in ``ticks_yaw_stale``).
-OPTIONAL_ROLES = frozenset({"ambient_temperature", "ambient_pressure", "yaw_rate"})
+#: Roles whose staleness or absence excludes no tick (NaN there instead), with what the chain
+#: does without them (``canmass check`` says it); a stale yaw rate counts in ``ticks_yaw_stale``.
+OPTIONAL_ROLES: dict[str, str] = {
+    "ambient_temperature": "the config's environment is used",
+    "ambient_pressure": "the config's environment is used",
+    "yaw_rate": "the heading holds, so the wind model stays off",
+}
 STATE_VERSION = 1
 #: Frames stamped beyond this (s, absolute) are dropped as ``bad_timestamp`` (ticks are int64).
 MAX_TIMESTAMP_S = 1e12
