@@ -77,3 +77,66 @@ def test_a_tyre_mismatch_costs_only_the_learning(factors: dict[str, float]) -> N
     assert p.counters["rows_used"] > 0.6 * clean.counters["rows_used"], p.gate_stats
     assert abs(err) < 0.01, err
     print(f"rows used {p.counters['rows_used']} of clean {clean.counters['rows_used']}, {err:+.2%}")
+
+
+def test_saved_tyre_scales_spare_the_relearning() -> None:
+    """A restart (the daemon's state file) keeps the tyre scales: the next drive's first two
+    minutes are used although its left tyres are 1 % small, instead of being lost to "cornering"
+    until the scales are relearnt. Implausible saved scales are refused."""
+    import json
+
+    import can
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    ws = db.get_message_by_name("WheelSpeeds")
+
+    def scaled(frames) -> list:  # type: ignore[no-untyped-def]
+        out = []
+        for m in frames:
+            if m.arbitration_id == ws.frame_id:
+                d = ws.decode(m.data, decode_choices=False)
+                d["WheelSpeedFL"] *= 1.01
+                d["WheelSpeedRL"] *= 1.01
+                m = can.Message(
+                    timestamp=m.timestamp,
+                    arbitration_id=m.arbitration_id,
+                    is_extended_id=m.is_extended_id,
+                    data=ws.encode(d, strict=False),
+                )
+            out.append(m)
+        return out
+
+    first = scaled(
+        simulate(cfg, mass_kg=2038.0, profile="high", duration_s=400.0, seed=1, db=db).frames
+    )
+    second = simulate(cfg, mass_kg=2038.0, profile="high", duration_s=120.0, seed=2, db=db).frames
+
+    def rows(frames, state=None) -> int:  # type: ignore[no-untyped-def]
+        p = Pipeline(cfg, db)
+        if state is not None:
+            p.load_state(state)
+        list(feed_batches(p, frames))
+        p.finish()
+        return p.counters["rows_used"]
+
+    p = Pipeline(cfg, db)
+    list(feed_batches(p, first))
+    p.finish()
+    state = json.loads(json.dumps(p.state_dict()))
+    assert abs(state["tyres"]["lr"]) > 0.005  # the 1 % mismatch was learnt
+    clean = rows(list(second))
+    fresh = rows(scaled(second))
+    restored = rows(scaled(second), state)
+    print(f"rows used: clean {clean}, mismatched {fresh}, mismatched with saved scales {restored}")
+    assert fresh < 0.5 * clean
+    assert restored > 0.8 * clean
+
+    state["tyres"]["scale"] = [1.0, 1.0, 1.0, 7.0]
+    with pytest.raises(ValueError, match="bad tyres"):
+        Pipeline(cfg, db).load_state(state)

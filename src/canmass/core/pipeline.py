@@ -313,14 +313,18 @@ class Pipeline:
         return [self.estimator.estimate(self._last_ts)]
 
     def state_dict(self) -> dict:
-        """What a restart should keep: the estimator's state (its prior for the next run) and
-        the heading and yaw-rate offset (the wind columns of its rows are in that heading's
-        frame; a parked car does not turn, so the heading carries on)."""
+        """What a restart should keep: the estimator's state (its prior for the next run), the
+        heading and yaw-rate offset (the wind columns of its rows are in that heading's frame; a
+        parked car does not turn, so the heading carries on), and the gate's tyre scales (used
+        until 2 min of calm driving have relearnt them: a changed wheel costs no more than
+        without them)."""
         r = self._rstate
+        g = self._gstate
         return {
             "version": STATE_VERSION,
             "estimator": self.estimator.to_dict(),
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
+            "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
         }
 
     def load_state(self, d: dict) -> None:
@@ -338,6 +342,7 @@ class Pipeline:
             finite = all(math.isfinite(x) for x in (*heading[:2], *sums))
             if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
+        tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         est_cls = type(self.estimator)
         from_dict = getattr(est_cls, "from_dict", None)
         if not callable(from_dict):
@@ -354,6 +359,8 @@ class Pipeline:
         )
         if heading is not None:
             self._rstate.heading, self._rstate.yaw_offset, self._rstate.offset_sums = heading
+        if tyres is not None:
+            self._gstate.tyre_scale, self._gstate.tyre_lr = tyres
         self._attach_estimator()
 
     def _attach_estimator(self) -> None:
@@ -585,6 +592,20 @@ class Pipeline:
         self.counters["rows_used"] = self._gstate.rows_used
         if len(t):
             self.estimator.update(t, A, B)
+
+
+def _tyres_from_state(t: Any) -> tuple[np.ndarray, float] | None:
+    """The saved tyre scales and left/right mismatch; ``ValueError`` when implausible."""
+    if t is None:
+        return None
+    try:
+        scale = np.array([float(x) for x in t["scale"]])
+        lr = float(t["lr"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("pipeline state: bad tyres") from None
+    if scale.shape != (4,) or not np.all((scale > 0.5) & (scale < 1.5)) or not abs(lr) < 0.5:
+        raise ValueError("pipeline state: bad tyres")
+    return scale, lr
 
 
 def feed_batches(
