@@ -157,3 +157,27 @@ def test_delay_mistakes_are_named(tmp_path, edit, expected: str) -> None:
         load_config(write_config(tmp_path, doc))
     errors = [str(p) for p in exc.value.problems if p.severity == "error"]
     assert any(expected in e for e in errors), errors
+
+
+def test_a_leading_signal_is_aligned_too(tmp_path) -> None:
+    """A torque 50 ms early (delay_s < 0; the RAV4's is): aligned forward, no frame late, no
+    tick stale beyond the first ones, and the drive ends where the same drive without any delay
+    ends (+0.40 % at 300 s: its own error), unaligned -0.63 %."""
+    from canmass.sim import simulate
+
+    leading = write_config(tmp_path, _with_delay(default_doc(), TORQUE_MSG, -0.05))
+    cfg = load_config(leading)
+    frames = list(simulate(cfg, mass_kg=2038.0, profile="high", duration_s=300.0, seed=2).frames)
+    plain = simulate(load_config(None), mass_kg=2038.0, profile="high", duration_s=300.0, seed=2)
+    err_none, _ = _final_error(None, list(plain.frames))
+    err_plain, _ = _final_error(None, frames)
+    p = Pipeline(cfg, load_dbc(cfg.dbc).db)
+    est = (list(feed_batches(p, frames)) + p.finish())[-1]
+    err = est.mass_kg / 2038.0 - 1.0
+    print(
+        f"no delay {err_none:+.2%}, unaligned {err_plain:+.2%}, aligned {err:+.2%}, "
+        f"stale ticks {p.counters['ticks_stale']}"
+    )
+    assert p.counters["late"] == 0
+    assert p.counters["ticks_stale"] <= 10  # the first 50 ms: the torque's first sample is later
+    assert abs(err - err_none) < 0.002 < abs(err_plain - err_none)
