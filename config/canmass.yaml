@@ -85,6 +85,9 @@ estimator:
   wind_model: true                 # with yaw_rate: a steady wind of unknown speed and direction
                                    # (2 more unknowns); needs a yaw rate whose offset is <= 0.1
                                    # deg/s (ESC-compensated); false: the paper's model only
+  learn_delay: true                # learn how late the force's message is against the
+                                   # accelerometer (>= 50 ms, clear evidence) and align it;
+                                   # canmass check measures it, delay_s declares it
 
 output:
   message: MassEstimate

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -52,12 +54,21 @@ def _lag_ms(line: str) -> float:
     return float(line.split(" at ")[1].split(" ms")[0])
 
 
-def _final_error(cfg_path: Path | None, frames: list) -> tuple[float, float]:
+def _run(cfg_path: Path | None, frames: list, learn: bool = False, state=None) -> Pipeline:  # type: ignore[no-untyped-def]
+    """Replay ``frames``; ``learn``: with ``estimator.learn_delay`` (off unless asked, so each
+    test sees only the alignment it is about)."""
     cfg = load_config(cfg_path)
-    db = load_dbc(cfg.dbc).db
-    p = Pipeline(cfg, db)
-    est = (list(feed_batches(p, frames)) + p.finish())[-1]
+    cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, learn_delay=learn))
+    p = Pipeline(cfg, load_dbc(cfg.dbc).db)
+    if state is not None:
+        p.load_state(state)
+    p.final = (list(feed_batches(p, frames)) + p.finish())[-1]  # type: ignore[attr-defined]
     assert p.counters["late"] == 0
+    return p
+
+
+def _final_error(cfg_path: Path | None, frames: list, learn: bool = False) -> tuple[float, float]:
+    est = _run(cfg_path, frames, learn).final  # type: ignore[attr-defined]
     return est.mass_kg / 2038.0 - 1.0, est.mass_std_kg / 2038.0
 
 
@@ -171,9 +182,8 @@ def test_a_leading_signal_is_aligned_too(tmp_path) -> None:
     plain = simulate(load_config(None), mass_kg=2038.0, profile="high", duration_s=300.0, seed=2)
     err_none, _ = _final_error(None, list(plain.frames))
     err_plain, _ = _final_error(None, frames)
-    p = Pipeline(cfg, load_dbc(cfg.dbc).db)
-    est = (list(feed_batches(p, frames)) + p.finish())[-1]
-    err = est.mass_kg / 2038.0 - 1.0
+    p = _run(leading, frames)
+    err = p.final.mass_kg / 2038.0 - 1.0  # type: ignore[attr-defined]
     print(
         f"no delay {err_none:+.2%}, unaligned {err_plain:+.2%}, aligned {err:+.2%}, "
         f"stale ticks {p.counters['ticks_stale']}"
@@ -181,3 +191,81 @@ def test_a_leading_signal_is_aligned_too(tmp_path) -> None:
     assert p.counters["late"] == 0
     assert p.counters["ticks_stale"] <= 10  # the first 50 ms: the torque's first sample is later
     assert abs(err - err_none) < 0.002 < abs(err_plain - err_none)
+
+
+def test_timing_learns_a_lag_and_only_a_clear_one() -> None:
+    """``core.timing`` on synthetic signals: a force 80 ms behind the acceleration is learnt as
+    80 ms; 20 ms (below ``MIN_LAG_S``) and two unrelated signals are not learnt."""
+    from scipy import signal
+
+    from canmass.core import timing
+
+    rng = np.random.default_rng(1)
+    rate, n = 100.0, 30_000  # 300 s
+    sos = signal.butter(2, 1.5, fs=rate, output="sos")
+    acc = signal.sosfilt(sos, rng.normal(size=n + 100)) * 3.0
+
+    def learn(force: np.ndarray, a: np.ndarray) -> timing.LagEstimate:
+        st = timing.LagState(rate)
+        ok = np.ones(n, bool)
+        ok[5000:5200] = False  # a brake application: excluded ticks
+        for i in range(0, n, 1000):
+            timing.accumulate(st, force[i : i + 1000], a[i : i + 1000], ok[i : i + 1000])
+        est = timing.estimate(st)
+        assert est is not None
+        return est
+
+    a = acc[100:]
+    late = 2000.0 * acc[100 - 8 : -8] + rng.normal(0, 100, n)  # force[t] = m·a[t − 80 ms]
+    est = learn(late, a)
+    assert abs(est.lag_s - 0.08) < 0.003 and est.corr > 0.95 and est.learnt, est
+    # left out: the 200 braked ticks with the ±30-tick windows around them, and the first and
+    # last 30 ticks (no full window): 30 000 - 260 - 60 ticks
+    assert abs(est.seconds - 296.8) < 0.01, est.seconds
+    slight = 2000.0 * acc[100 - 2 : -2] + rng.normal(0, 100, n)
+    est = learn(slight, a)
+    assert abs(est.lag_s - 0.02) < 0.003 and not est.learnt, est
+    est = learn(rng.normal(0, 100, n), a)
+    assert not est.learnt, est
+
+
+def test_the_pipeline_learns_the_delay_and_keeps_it(drive) -> None:
+    """Not declared, the 100 ms late torque is learnt (~100 ms) during the drive and aligned from
+    then on; the rows before stay, so the estimate only moves towards the truth. The saved state
+    carries the delay: the next start is aligned from its first row (with the saved rows it
+    improves again; a fresh estimator is as good as the learnt value allows). A drive without a
+    delay learns nothing, and an implausible saved delay is refused."""
+    import json
+
+    p = _run(None, drive["frames"], learn=True)
+    err_unaligned, _ = _final_error(None, drive["frames"])
+    err_learnt = p.final.mass_kg / 2038.0 - 1.0  # type: ignore[attr-defined]
+    assert p.learnt_delay_s is not None and 0.08 <= p.learnt_delay_s <= 0.13, p.learnt_delay_s
+    assert p.force_message == TORQUE_MSG and p.force_delay_s == p.learnt_delay_s
+    state = json.loads(json.dumps(p.state_dict()))
+    restored = _run(None, drive["frames"], learn=True, state=state)
+    err_restored = restored.final.mass_kg / 2038.0 - 1.0  # type: ignore[attr-defined]
+    assert restored.learnt_delay_s == p.learnt_delay_s and restored.learnt_at is None
+
+    cfg = load_config(None)
+    fresh = Pipeline(cfg, load_dbc(cfg.dbc).db)
+    fresh.set_learnt_delay(p.learnt_delay_s)  # what a restored state does, without the rows
+    est = (list(feed_batches(fresh, drive["frames"])) + fresh.finish())[-1]
+    err_fresh = est.mass_kg / 2038.0 - 1.0
+    print(
+        f"unaligned {err_unaligned:+.2%}, learnt {1000 * p.learnt_delay_s:.0f} ms after "
+        f"{p.learnt_at - p.first_data_ts:.0f} s: {err_learnt:+.2%}; next start with the saved "
+        f"rows {err_restored:+.2%}, with a fresh estimator {err_fresh:+.2%}"
+    )
+    assert abs(err_learnt) < abs(err_unaligned)
+    assert abs(err_restored) < abs(err_learnt)
+    assert abs(err_fresh) < 0.005
+
+    from canmass.sim import simulate
+
+    plain = simulate(load_config(None), mass_kg=2038.0, profile="high", duration_s=300.0, seed=1)
+    assert _run(None, list(plain.frames), learn=True).learnt_delay_s is None
+
+    state["timing"]["learnt_delay_s"] = 5.0
+    with pytest.raises(ValueError, match="bad timing"):
+        Pipeline(load_config(None), load_dbc(load_config(None).dbc).db).load_state(state)

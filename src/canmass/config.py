@@ -191,6 +191,9 @@ class EstimatorSettings:
     #: with a ``yaw_rate`` role: model a steady wind of unknown speed and direction (two more
     #: columns, ``canmass.core.regress.wind_regressors``); off: the paper's model only
     wind_model: bool = True
+    #: learn how late the force's message is against the accelerometer and align it once the
+    #: evidence is strong (``canmass.core.timing``), on top of any declared ``delay_s``
+    learn_delay: bool = True
 
 
 @dataclass(frozen=True)
@@ -570,6 +573,7 @@ def parse_config(data: Any, path: Path) -> Config:
         min_updates=int(r.number(e_m, "min_updates", "estimator", ed.min_updates, lo=1) or 1),
         load_change=bool(e_m.get("load_change", ed.load_change)),
         wind_model=r.flag(e_m, "wind_model", "estimator", ed.wind_model),
+        learn_delay=r.flag(e_m, "learn_delay", "estimator", ed.learn_delay),
     )
 
     o_m = r.mapping(top.get("output"), "output")

@@ -27,11 +27,22 @@ import numpy as np
 
 from canmass.config import WHEEL_ROLES, Config, ConfigError
 from canmass.core import filter as lowpass
+from canmass.core import timing
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
 from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std
-from canmass.core.regress import Regressor, RegressState, wind_on
+from canmass.core.regress import (
+    CH,
+    EV_BRAKE,
+    EV_GEAR_INVALID,
+    EV_LOW_SPEED,
+    EV_OPEN_CLUTCH,
+    EV_STALE,
+    Regressor,
+    RegressState,
+    wind_on,
+)
 from canmass.core.ringbuffer import RingBuffer
 from canmass.core.types import Estimate, FrameLike, Status
 
@@ -139,6 +150,25 @@ class Pipeline:
         for sl in self._slots.values():
             self._col_delay[groups[sl.group]] = sl.delay
         self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
+        # the force's message: its lag against the accelerometer is learnt (core.timing)
+        from canmass.config import FORCE_MODELS
+
+        torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
+        self._force_fid: int | None = None
+        self._torque_role = torque
+        #: the message whose delay is learnt (None: ``learn_delay`` off or no torque role)
+        self.force_message: str | None = None
+        if torque is not None and cfg.estimator.learn_delay:
+            msg = cfg.signals[torque][0].message
+            self._force_fid = next(
+                (fid for fid, sl in self._slots.items() if sl.plan.name == msg), None
+            )
+            self.force_message = msg if self._force_fid is not None else None
+        self._timing = timing.LagState(self.rate) if self._force_fid is not None else None
+        #: the force's delay learnt from the data (s; None: not learnt, the declared one holds)
+        self.learnt_delay_s: float | None = None
+        self.learnt_at: float | None = None  #: data time it was learnt
+        self._timing_next = 0
         self.ids = frozenset(self._slots)
         #: id -> (pending timestamps, pending payloads, extended?): the per-frame lookup
         self._hot = {fid: (sl.ts, sl.data, sl.plan.extended) for fid, sl in self._slots.items()}
@@ -325,6 +355,7 @@ class Pipeline:
             "estimator": self.estimator.to_dict(),
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
+            "timing": {"learnt_delay_s": self.learnt_delay_s},
         }
 
     def load_state(self, d: dict) -> None:
@@ -343,6 +374,7 @@ class Pipeline:
             if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
+        learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)
         from_dict = getattr(est_cls, "from_dict", None)
         if not callable(from_dict):
@@ -362,6 +394,8 @@ class Pipeline:
         if tyres is not None:
             self._gstate.tyre_scale, self._gstate.tyre_lr = tyres
         self._attach_estimator()
+        if learnt is not None:
+            self.set_learnt_delay(learnt)
 
     def _attach_estimator(self) -> None:
         """Connect the estimator's optional hooks: the noise meter and standstill notices."""
@@ -453,6 +487,8 @@ class Pipeline:
             self._note_stop(ts)  # a gap: the vehicle may have been loaded meanwhile
         self._rstate.reset()
         self._fstate.reset()
+        if self._timing is not None:
+            self._timing.restart()
         self._ring.clear()
         self._gstate.until = k0 - 1  # filter start sets the start-up window
         self._next_boundary = self._boundary_after(ts)
@@ -569,6 +605,8 @@ class Pipeline:
         if "yaw_rate" in roles:
             self.counters["ticks_yaw_stale"] += int(np.count_nonzero(np.isnan(roles["yaw_rate"])))
         ch, ev = self._regress.run(self._rstate, roles, stale)
+        if self._timing is not None and self.learnt_delay_s is None:
+            self._learn_timing(t, roles["vehicle_speed"], ch, ev)
         if self._fstate.zi is None:
             good = np.flatnonzero((ev & 1) == 0)
             if len(good) == 0:
@@ -587,11 +625,68 @@ class Pipeline:
         tr, A, B = self._gate.run(self._gstate, k, t, filtered, ev)
         self._update(tr, A, B)
 
+    def _learn_timing(self, t: np.ndarray, v: np.ndarray, ch: np.ndarray, ev: np.ndarray) -> None:
+        """Accumulate the force/acceleration lag; align the force's message once it is learnt."""
+        assert self._timing is not None
+        bad = EV_STALE | EV_BRAKE | EV_OPEN_CLUTCH | EV_GEAR_INVALID | EV_LOW_SPEED
+        ok = (np.abs(v) >= timing.MIN_SPEED_MPS) & ((ev & bad) == 0)
+        timing.accumulate(self._timing, ch[:, CH["B"]], ch[:, CH["acc"]], ok)
+        if self._timing.ticks < self._timing_next:
+            return
+        self._timing_next = self._timing.ticks + int(10 * self.rate)  # look every 10 s of data
+        est = timing.estimate(self._timing)
+        if est is not None and est.learnt:
+            self.set_learnt_delay(est.lag_s, float(t[-1]) if len(t) else None)
+
+    @property
+    def force_delay_s(self) -> float | None:
+        """The force message's delay relative to the others, declared plus learnt (what its
+        ``delay_s`` would be to align it from the start; None: not learning)."""
+        if self._force_fid is None:
+            return None
+        declared = self.cfg.signals[self._torque_role][0].delay_s
+        return declared + (self.learnt_delay_s or 0.0)
+
+    def set_learnt_delay(self, delay_s: float, at: float | None = None) -> None:
+        """Align the force's message by ``delay_s`` more than declared (learnt at data time
+        ``at``, or restored from a saved state). No sample moves before the ticks already
+        aligned: a late force (``delay_s`` > 0) delays every other message instead, an early
+        one is delayed itself. Once per pipeline. The rows formed before stay in the estimator
+        (forgetting them cost more in the restart than their misalignment); the saved state
+        carries the delay, so the next start is aligned from its first row."""
+        if self._force_fid is None or self.learnt_delay_s is not None:
+            return
+        for fid, slot in self._slots.items():
+            if (fid == self._force_fid) == (delay_s < 0):
+                slot.delay -= abs(delay_s)
+                self._col_delay[self._align.groups[slot.group]] = slot.delay
+        self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
+        self.learnt_delay_s = float(delay_s)
+        self.learnt_at = at
+
     def _update(self, t: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
         self.counters["rows"] = self._gstate.rows_seen
         self.counters["rows_used"] = self._gstate.rows_used
         if len(t):
             self.estimator.update(t, A, B)
+
+
+def _delay_from_state(t: Any) -> float | None:
+    """The saved learnt delay (None: none learnt); ``ValueError`` when implausible."""
+    if t is None:
+        return None
+    if not isinstance(t, dict):
+        raise ValueError("pipeline state: bad timing")
+    v = t.get("learnt_delay_s")
+    if v is None:
+        return None
+    try:
+        d = float(v)
+    except (TypeError, ValueError):
+        raise ValueError("pipeline state: bad timing") from None
+    if not abs(d) <= timing.MAX_LAG_S:
+        raise ValueError("pipeline state: bad timing")
+    return d
 
 
 def _tyres_from_state(t: Any) -> tuple[np.ndarray, float] | None:

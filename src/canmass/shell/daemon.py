@@ -128,6 +128,7 @@ class Daemon:
         }
         self._last_rx_ts: float | None = None
         self._last_rx_mono = 0.0
+        self._learnt_logged = False
         self._recv_pause_until = 0.0
         self._started_mono = 0.0
         self._input_timeout_s = max(
@@ -352,9 +353,25 @@ class Daemon:
                 out = []
             if out:
                 self.last_core = out[-1]
+            self._log_learnt_delay()
         if error is not None:
             self.counters["rx_errors"] += 1
             self._bus_error(error, "recv")
+
+    def _log_learnt_delay(self) -> None:
+        """Say once when the core has learnt the force's delay (it is saved with the state)."""
+        d = getattr(self.pipeline, "learnt_delay_s", None)
+        if d is None or self._learnt_logged:
+            return
+        self._learnt_logged = True
+        log.info(
+            "learnt: %s arrives %.0f ms %s against the accelerometer; aligned from now on "
+            "(delay_s: %.3f in the config aligns it from the start)",
+            getattr(self.pipeline, "force_message", "the force"),
+            1000 * abs(d),
+            "late" if d > 0 else "early",
+            getattr(self.pipeline, "force_delay_s", d) or d,
+        )
 
     def _bus_error(self, exc: BaseException, where: str) -> None:
         kind = classify(exc)
