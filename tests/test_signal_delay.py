@@ -266,6 +266,16 @@ def test_the_pipeline_learns_the_delay_and_keeps_it(drive) -> None:
     plain = simulate(load_config(None), mass_kg=2038.0, profile="high", duration_s=300.0, seed=1)
     assert _run(None, list(plain.frames), learn=True).learnt_delay_s is None
 
+    # the user declares what was learnt: the saved learnt delay is void, not added on top
+    took_over = write_config(
+        Path(str(drive["cfg"])).parent,
+        _with_delay(default_doc(), TORQUE_MSG, round(p.learnt_delay_s, 3)),
+        "took_over.yaml",
+    )
+    declared = _run(took_over, drive["frames"], learn=True, state=state)
+    assert declared.learnt_delay_s is None
+    assert declared.force_delay_s == round(p.learnt_delay_s, 3)
+
     state["timing"]["learnt_delay_s"] = 5.0
     with pytest.raises(ValueError, match="bad timing"):
         Pipeline(load_config(None), load_dbc(load_config(None).dbc).db).load_state(state)

@@ -156,6 +156,7 @@ class Pipeline:
         torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
         self._force_fid: int | None = None
         self._torque_role = torque
+        self._declared_force = cfg.signals[torque][0].delay_s if torque is not None else 0.0
         #: the message whose delay is learnt (None: ``learn_delay`` off or no torque role)
         self.force_message: str | None = None
         if torque is not None and cfg.estimator.learn_delay:
@@ -355,7 +356,7 @@ class Pipeline:
             "estimator": self.estimator.to_dict(),
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
-            "timing": {"learnt_delay_s": self.learnt_delay_s},
+            "timing": {"learnt_delay_s": self.learnt_delay_s, "declared_s": self._declared_force},
         }
 
     def load_state(self, d: dict) -> None:
@@ -394,8 +395,10 @@ class Pipeline:
         if tyres is not None:
             self._gstate.tyre_scale, self._gstate.tyre_lr = tyres
         self._attach_estimator()
-        if learnt is not None:
-            self.set_learnt_delay(learnt)
+        if learnt is not None and learnt[1] == self._declared_force:
+            # learnt on top of the delay declared then; a config that now declares another one
+            # (the user took the learnt value over, or changed it) makes it void
+            self.set_learnt_delay(learnt[0])
 
     def _attach_estimator(self) -> None:
         """Connect the estimator's optional hooks: the noise meter and standstill notices."""
@@ -644,8 +647,7 @@ class Pipeline:
         ``delay_s`` would be to align it from the start; None: not learning)."""
         if self._force_fid is None:
             return None
-        declared = self.cfg.signals[self._torque_role][0].delay_s
-        return declared + (self.learnt_delay_s or 0.0)
+        return self._declared_force + (self.learnt_delay_s or 0.0)
 
     def set_learnt_delay(self, delay_s: float, at: float | None = None) -> None:
         """Align the force's message by ``delay_s`` more than declared (learnt at data time
@@ -671,8 +673,9 @@ class Pipeline:
             self.estimator.update(t, A, B)
 
 
-def _delay_from_state(t: Any) -> float | None:
-    """The saved learnt delay (None: none learnt); ``ValueError`` when implausible."""
+def _delay_from_state(t: Any) -> tuple[float, float] | None:
+    """The saved learnt delay and the declared one it was learnt on (None: none learnt);
+    ``ValueError`` when implausible."""
     if t is None:
         return None
     if not isinstance(t, dict):
@@ -682,11 +685,12 @@ def _delay_from_state(t: Any) -> float | None:
         return None
     try:
         d = float(v)
+        declared = float(t.get("declared_s", 0.0))
     except (TypeError, ValueError):
         raise ValueError("pipeline state: bad timing") from None
-    if not abs(d) <= timing.MAX_LAG_S:
+    if not (abs(d) <= timing.MAX_LAG_S and math.isfinite(declared)):
         raise ValueError("pipeline state: bad timing")
-    return d
+    return d, declared
 
 
 def _tyres_from_state(t: Any) -> tuple[np.ndarray, float] | None:
