@@ -47,6 +47,14 @@ FORCE_MODELS: dict[str, tuple[str, ...]] = {
     "motor_torque": ("motor_torque", "vehicle_speed", "acceleration"),
 }
 ESTIMATORS = ("tls", "rls")
+
+
+def force_torque_role(model: str) -> str:
+    """The torque role of a force model (``FORCE_MODELS``): the signal whose timing is the
+    force's."""
+    return next(r for r in FORCE_MODELS[model] if r.endswith("_torque"))
+
+
 DRIVEN_AXLES = ("front", "rear", "all")
 
 DEFAULT_TIMEOUT_S = 0.5

@@ -375,7 +375,7 @@ def timing_checks(
 ) -> list[tuple[str, str, LagCheck]]:
     """(what, the role whose message is late, lag) for the force against the accelerometer and
     the accelerometer against d(vehicle_speed)/dt; the declared ``delay_s`` already applied."""
-    from canmass.config import FORCE_MODELS
+    from canmass.config import force_torque_role
 
     def series(role: str, i: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
         s = _series(stats.get((role, i)))
@@ -390,9 +390,9 @@ def timing_checks(
     found = [series("brake", i) for i in range(len(cfg.signals.get("brake", ())))]
     brakes = [b for b in found if b is not None]
     out = []
-    torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
-    force = _force_series(cfg, series) if torque else None
-    if torque and force is not None:
+    torque = force_torque_role(cfg.force_model)
+    force = _force_series(cfg, series)
+    if force is not None:
         lag = lag_check(force, acc, speed, brakes)
         if lag is not None:
             out.append((f"the force ({torque}) vs acceleration", torque, lag))
@@ -406,11 +406,12 @@ def _force_series(cfg: Any, series: Any) -> tuple[np.ndarray, np.ndarray] | None
     """The force model's tractive force at the torque's frame times (the other roles held or
     interpolated there): its timing is the torque message's, its shape the force's (a gear
     change moves the force, not the clutch torque)."""
+    from canmass.config import force_torque_role
     from canmass.core import regress
 
     veh = cfg.vehicle
     model = cfg.force_model
-    tq = series("clutch_torque" if model == "clutch_torque" else f"{model.split('_')[0]}_torque")
+    tq = series(force_torque_role(model))
     if tq is None:
         return None
     t, torque = tq

@@ -25,7 +25,7 @@ from typing import Any
 import cantools.database
 import numpy as np
 
-from canmass.config import WHEEL_ROLES, Config, ConfigError
+from canmass.config import WHEEL_ROLES, Config, ConfigError, force_torque_role
 from canmass.core import filter as lowpass
 from canmass.core import timing
 from canmass.core.align import AlignState, add_group_samples, align
@@ -151,16 +151,13 @@ class Pipeline:
             self._col_delay[groups[sl.group]] = sl.delay
         self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
         # the force's message: its lag against the accelerometer is learnt (core.timing)
-        from canmass.config import FORCE_MODELS
-
-        torque = next((r for r in FORCE_MODELS[cfg.force_model] if r.endswith("_torque")), None)
+        torque = cfg.signals[force_torque_role(cfg.force_model)][0]
         self._force_fid: int | None = None
-        self._torque_role = torque
-        self._declared_force = cfg.signals[torque][0].delay_s if torque is not None else 0.0
-        #: the message whose delay is learnt (None: ``learn_delay`` off or no torque role)
+        self._declared_force = torque.delay_s
+        #: the message whose delay is learnt (None: ``learn_delay`` off)
         self.force_message: str | None = None
-        if torque is not None and cfg.estimator.learn_delay:
-            msg = cfg.signals[torque][0].message
+        if cfg.estimator.learn_delay:
+            msg = torque.message
             self._force_fid = next(
                 (fid for fid, sl in self._slots.items() if sl.plan.name == msg), None
             )
