@@ -403,46 +403,32 @@ def timing_checks(
 
 
 def _force_series(cfg: Any, series: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """The force model's tractive force at the torque's frame times (the other roles held or
-    interpolated there): its timing is the torque message's, its shape the force's (a gear
-    change moves the force, not the clutch torque)."""
+    """The force model's tractive force (the chain's own, ``Regressor.tractive_force``) at the
+    torque's frame times, the other roles held or interpolated there: its timing is the torque
+    message's, its shape the force's (a gear change moves the force, not the clutch torque)."""
     from canmass.config import force_torque_role
-    from canmass.core import regress
+    from canmass.core.regress import Regressor
 
-    veh = cfg.vehicle
-    model = cfg.force_model
-    tq = series(force_torque_role(model))
-    if tq is None:
+    role = force_torque_role(cfg.force_model)
+    tq, speed = series(role), series("vehicle_speed")
+    if tq is None or speed is None:
         return None
-    t, torque = tq
-    if model == "clutch_torque":
+    t = tq[0]
+    reg = Regressor(cfg)
+    roles = {role: tq[1]}
+    gear_idx = None
+    if cfg.force_model == "clutch_torque":
         gear = series("gear")
-        if gear is None or not veh.gear_ratios:
+        if gear is None or not cfg.vehicle.gear_ratios:
             return None
         i = np.searchsorted(gear[0], t, side="right") - 1  # the gear held at each torque frame
-        g = np.where(i >= 0, np.rint(gear[1][np.maximum(i, 0)]), 0).astype(np.int64)
-        ratios = np.array((0.0, *veh.gear_ratios))
-        ratio = np.where((g >= 0) & (g < len(ratios)), ratios[np.clip(g, 0, len(ratios) - 1)], 0.0)
-        f = regress.tractive_force_clutch(
-            torque, ratio, veh.final_drive_ratio, veh.drivetrain_efficiency, veh.wheel_radius_m
-        )
-    elif model == "engine_power":
-        omega, v = series("engine_speed"), series("vehicle_speed")
-        if omega is None or v is None:
+        gear_idx, _ = reg.gear_index(np.where(i >= 0, np.rint(gear[1][np.maximum(i, 0)]), np.nan))
+    elif cfg.force_model == "engine_power":
+        omega = series("engine_speed")
+        if omega is None:
             return None
-        f = regress.tractive_force_engine_power(
-            torque,
-            np.interp(t, *omega),
-            np.interp(t, *v),
-            veh.drivetrain_efficiency,
-            max(cfg.gate.v_min_mps, 1.0),
-        )
-    else:
-        ratio = veh.final_drive_ratio * (veh.gear_ratios[0] if veh.gear_ratios else 1.0)
-        f = regress.tractive_force_motor(
-            torque, ratio, veh.drivetrain_efficiency, veh.wheel_radius_m
-        )
-    return t, f
+        roles["engine_speed"] = np.interp(t, *omega)
+    return t, reg.tractive_force(roles, np.interp(t, *speed), gear_idx)
 
 
 def _print_lag(what: str, message: str, lag: LagCheck, declared: float) -> None:

@@ -229,16 +229,13 @@ class Regressor:
         if self.has_gear:
             gear = np.rint(roles["gear"])
             gear_prev = np.concatenate(([state.gear_prev], gear[:-1])) if n else gear
-            valid_gear = np.isfinite(gear) & (gear >= 0)
-            if self.model == "clutch_torque":  # the force needs the gear's ratio
-                valid_gear &= gear < len(self.ratios)
+            gear_idx, valid_gear = self.gear_index(gear)
             ev |= (~valid_gear) * np.uint8(EV_GEAR_INVALID)
             ev |= (valid_gear & (gear == 0)) * np.uint8(EV_OPEN_CLUTCH)
             changed = np.isfinite(gear_prev) & np.isfinite(gear) & (gear != gear_prev)
             ev |= (changed) * np.uint8(EV_SHIFT)
             if n:
                 state.gear_prev = float(gear[-1])
-            gear_idx = np.where(valid_gear, gear, 0).astype(np.int64)
         if gear_idx is not None and len(self.cfg.vehicle.gear_inertia_kgm2):
             in_list = (gear_idx >= 1) & (gear_idx < len(self.m_rot_by_gear))
             m_rot = np.where(
@@ -246,21 +243,9 @@ class Regressor:
             )
         else:
             m_rot = np.full(n, self.m_rot_default)
-        if self.model == "clutch_torque":
-            assert gear_idx is not None
-            ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
-            force = tractive_force_clutch(
-                roles["clutch_torque"], ratio, self.final, self.eta, self.radius
-            )
-        elif self.model == "engine_power":
-            force = tractive_force_engine_power(
-                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor
-            )
+        force = self.tractive_force(roles, v, gear_idx)
+        if self.model == "engine_power":
             ev |= (np.abs(v) < self.v_floor) * np.uint8(EV_LOW_SPEED)
-        else:
-            force = tractive_force_motor(
-                roles["motor_torque"], self.motor_ratio, self.eta, self.radius
-            )
         if "brake" in roles:
             ev |= (roles["brake"] != 0) * np.uint8(EV_BRAKE)
         rho = self.density(roles, n)
@@ -285,6 +270,32 @@ class Regressor:
             ev |= (bad.any(axis=1)) * np.uint8(EV_STALE)
             out[bad] = 0.0
         return out, ev
+
+    def gear_index(self, gear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The engaged gear (rounded) as an index into the per-gear lists (0 where it is not a
+        usable gear number: NaN, negative, or beyond ``gear_ratios`` for the clutch-torque
+        model, whose force needs its ratio) and where it is usable."""
+        valid = np.isfinite(gear) & (gear >= 0)
+        if self.model == "clutch_torque":
+            valid &= gear < len(self.ratios)
+        return np.where(valid, gear, 0).astype(np.int64), valid
+
+    def tractive_force(
+        self, roles: dict[str, np.ndarray], v: np.ndarray, gear_idx: np.ndarray | None
+    ) -> np.ndarray:
+        """Eq. 11's F from the force model's roles (``gear_idx`` from :meth:`gear_index`, used
+        by the clutch-torque model)."""
+        if self.model == "clutch_torque":
+            assert gear_idx is not None
+            ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
+            return tractive_force_clutch(
+                roles["clutch_torque"], ratio, self.final, self.eta, self.radius
+            )
+        if self.model == "engine_power":
+            return tractive_force_engine_power(
+                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor
+            )
+        return tractive_force_motor(roles["motor_torque"], self.motor_ratio, self.eta, self.radius)
 
     def heading(
         self,
