@@ -47,10 +47,9 @@ YAW_CHECK_MIN_MPS = 3.0
 
 WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 
-#: Band (Hz) in which ``lag_check`` compares two signals: above the slow changes of grade and
-#: cruise, up to about twice the chain's 1 Hz filter cut-off (what the rows contain).
-LAG_BAND_HZ = (0.2, 2.0)
-#: Largest lag searched, s.
+#: ``lag_check`` compares two signals in ``canmass.core.timing.BAND_HZ`` (0.2–2 Hz: above the
+#: slow changes of grade and cruise, up to about twice the chain's 1 Hz cut-off), like the
+#: chain's own timing stage. Largest lag searched, s.
 LAG_MAX_S = 0.5
 #: A lag is reported as measured when the peak correlation reaches this and the two halves of
 #: the log agree within ``LAG_AGREE_S``; it is worth a warning beyond ``LAG_WARN_S``.
@@ -295,7 +294,7 @@ def yaw_check(stats: dict[tuple[str, int], RoleStats], track_m: float) -> YawChe
 @dataclass
 class LagCheck:
     """How much later a signal follows a reference, from the peak of their cross-correlation in
-    ``LAG_BAND_HZ`` while moving with the brake released (positive: the signal is late)."""
+    the timing stage's band while moving with the brake released (positive: the signal is late)."""
 
     lag_s: float
     corr: float  #: the correlation at the peak
@@ -309,25 +308,25 @@ class LagCheck:
 
 
 def _band(x: np.ndarray, rate_hz: float) -> np.ndarray:
+    """The timing stage's band-pass, zero-phase (the whole log is at hand)."""
     from scipy import signal
 
-    sos = signal.butter(2, LAG_BAND_HZ, "bandpass", fs=rate_hz, output="sos")
-    return signal.sosfiltfilt(sos, x)
+    from canmass.core.timing import band_sos
+
+    return signal.sosfiltfilt(band_sos(rate_hz), x)
 
 
 def _peak_lag(
     x: np.ndarray, y: np.ndarray, idx: np.ndarray, lags: np.ndarray
 ) -> tuple[float, float]:
-    """The lag (samples, parabolic between the best three) maximising corr(x[t + l], y[t])."""
+    """The lag (samples, parabolic between the best three) maximising corr(x[t + l], y[t])
+    over ``idx``, with the timing stage's peak search (``lags``: -L..L)."""
+    from canmass.core.timing import peak_lag
+
     yi = y[idx]
-    c = np.array([np.dot(x[idx + lag], yi) for lag in lags])
-    c /= np.sqrt(np.dot(yi, yi) * np.array([np.dot(x[idx + lag], x[idx + lag]) for lag in lags]))
-    i = int(np.argmax(c))
-    if 0 < i < len(c) - 1:
-        den = c[i - 1] - 2 * c[i] + c[i + 1]
-        frac = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
-        return float(lags[i] + frac), float(c[i])
-    return float(lags[i]), float(c[i])
+    sxy = np.array([np.dot(x[idx + lag], yi) for lag in lags])
+    sxx = np.array([np.dot(x[idx + lag], x[idx + lag]) for lag in lags])
+    return peak_lag(sxy, sxx, float(np.dot(yi, yi)))
 
 
 def lag_check(

@@ -633,7 +633,7 @@ class Pipeline:
         timing.accumulate(self._timing, ch[:, CH["B"]], ch[:, CH["acc"]], ok)
         if self._timing.ticks < self._timing_next:
             return
-        self._timing_next = self._timing.ticks + int(10 * self.rate)  # look every 10 s of data
+        self._timing_next = self._timing.ticks + round(timing.CHECK_EVERY_S * self.rate)
         est = timing.estimate(self._timing)
         if est is not None and est.learnt:
             self.set_learnt_delay(est.lag_s, float(t[-1]) if len(t) else None)

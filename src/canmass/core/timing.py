@@ -42,6 +42,13 @@ AGREE_S = 0.015
 MIN_LAG_S = 0.05
 #: Ticks are usable from this speed (m/s).
 MIN_SPEED_MPS = 3.0
+#: The pipeline looks at the estimate every this much data, s.
+CHECK_EVERY_S = 10.0
+
+
+def band_sos(rate_hz: float) -> np.ndarray:
+    """The ``BAND_HZ`` band-pass (2nd-order Butterworth, second-order sections)."""
+    return signal.butter(2, BAND_HZ, "bandpass", fs=rate_hz, output="sos")
 
 
 @dataclass
@@ -63,7 +70,7 @@ class LagState:
     ticks: int = 0  #: ticks seen (for the alternation)
 
     def __post_init__(self) -> None:
-        self.sos = signal.butter(2, BAND_HZ, "bandpass", fs=self.rate_hz, output="sos")
+        self.sos = band_sos(self.rate_hz)
         self.lags = round(MAX_LAG_S * self.rate_hz)
         w = 2 * self.lags
         self.hist_x = np.zeros(w)
@@ -151,8 +158,9 @@ class LagEstimate:
         )
 
 
-def _peak(sxy: np.ndarray, sxx: np.ndarray, syy: float) -> tuple[float, float]:
-    """(lag in ticks, parabolic between the best three; correlation at the peak)."""
+def peak_lag(sxy: np.ndarray, sxx: np.ndarray, syy: float) -> tuple[float, float]:
+    """From per-lag sums over lags -L..L (Σ x[t+l]·y[t], Σ x[t+l]², Σ y[t]²): the lag in
+    samples maximising the correlation, parabolic between the best three, and that correlation."""
     with np.errstate(invalid="ignore", divide="ignore"):
         c = sxy / np.sqrt(sxx * syy)
     c = np.where(np.isfinite(c), c, -np.inf)
@@ -170,8 +178,8 @@ def estimate(state: LagState) -> LagEstimate | None:
     """The lag so far (None before both accumulators have data)."""
     if not (state.n > 0).all():
         return None
-    lag, corr = _peak(state.sxy.sum(axis=0), state.sxx.sum(axis=0), float(state.syy.sum()))
-    h = [_peak(state.sxy[s], state.sxx[s], float(state.syy[s]))[0] for s in (0, 1)]
+    lag, corr = peak_lag(state.sxy.sum(axis=0), state.sxx.sum(axis=0), float(state.syy.sum()))
+    h = [peak_lag(state.sxy[s], state.sxx[s], float(state.syy[s]))[0] for s in (0, 1)]
     rate = state.rate_hz
     if not math.isfinite(corr):
         return None
