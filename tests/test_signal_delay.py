@@ -242,10 +242,14 @@ def test_the_pipeline_learns_the_delay_and_keeps_it(drive) -> None:
     err_learnt = p.final.mass_kg / 2038.0 - 1.0  # type: ignore[attr-defined]
     assert p.learnt_delay_s is not None and 0.08 <= p.learnt_delay_s <= 0.13, p.learnt_delay_s
     assert p.force_message == TORQUE_MSG and p.force_delay_s == p.learnt_delay_s
+    note = p.learnt_delay_note()  # what replay prints and the daemon logs
+    assert note is not None and f"{TORQUE_MSG} arrives" in note and "ms late" in note
+    assert f"delay_s: {p.learnt_delay_s:.3f}" in note
     state = json.loads(json.dumps(p.state_dict()))
     restored = _run(None, drive["frames"], learn=True, state=state)
     err_restored = restored.final.mass_kg / 2038.0 - 1.0  # type: ignore[attr-defined]
     assert restored.learnt_delay_s == p.learnt_delay_s and restored.learnt_at is None
+    assert (restored.learnt_delay_note() or "").startswith("learnt (restored): ")
 
     cfg = load_config(None)
     fresh = Pipeline(cfg, load_dbc(cfg.dbc).db)

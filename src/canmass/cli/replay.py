@@ -133,9 +133,9 @@ def main(args: argparse.Namespace) -> int:
         noise = noise_summary(pipe)
         if noise:
             print(noise, file=sys.stderr)
-        learnt = timing_summary(pipe)
+        learnt = pipe.learnt_delay_note()
         if learnt:
-            print(learnt, file=sys.stderr)
+            print(f"  {learnt}", file=sys.stderr)
         for ex in log.stats.examples[:3]:
             print(f"  skipped {ex}", file=sys.stderr)
     return 0
@@ -171,21 +171,6 @@ def summary(path: str, stats: Any, pipe: Any, est: Any, wall_s: float) -> str:
         f"{path}: {stats.frames} frames, {c['decoded']} decoded{extra}; {span:.1f} s of data "
         f"in {wall_s:.2f} s{speed}; rows used {c['rows_used']}/{c['rows']}; "
         f"mass {mass} {est.status.name} after {est.updates} updates"
-    )
-
-
-def timing_summary(pipe: Any) -> str:
-    """The force's delay learnt from the log, if any (``estimator.learn_delay``)."""
-    d = getattr(pipe, "learnt_delay_s", None)
-    if d is None:
-        return ""
-    at = pipe.learnt_at - pipe.first_data_ts if pipe.learnt_at is not None else None
-    when = f" after {at:.0f} s" if at is not None else " (restored)"
-    word = "late" if d > 0 else "early"
-    return (
-        f"  learnt{when}: {pipe.force_message} arrives {1000 * abs(d):.0f} ms {word} against the "
-        f"accelerometer; aligned from then on (delay_s: {pipe.force_delay_s:.3f} aligns it from "
-        "the start)"
     )
 
 

@@ -646,6 +646,21 @@ class Pipeline:
             return None
         return self._declared_force + (self.learnt_delay_s or 0.0)
 
+    def learnt_delay_note(self) -> str | None:
+        """One line on the learnt delay for a person (replay's summary, the daemon's log), or
+        None when none is learnt."""
+        d = self.learnt_delay_s
+        if d is None:
+            return None
+        when = " (restored)"
+        if self.learnt_at is not None and self.first_data_ts is not None:
+            when = f" after {self.learnt_at - self.first_data_ts:.0f} s"
+        return (
+            f"learnt{when}: {self.force_message} arrives {1000 * abs(d):.0f} ms "
+            f"{'late' if d > 0 else 'early'} against the accelerometer; aligned from then on "
+            f"(delay_s: {self.force_delay_s:.3f} aligns it from the start)"
+        )
+
     def set_learnt_delay(self, delay_s: float, at: float | None = None) -> None:
         """Align the force's message by ``delay_s`` more than declared (learnt at data time
         ``at``, or restored from a saved state). No sample moves before the ticks already

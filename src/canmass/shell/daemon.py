@@ -360,18 +360,12 @@ class Daemon:
 
     def _log_learnt_delay(self) -> None:
         """Say once when the core has learnt the force's delay (it is saved with the state)."""
-        d = getattr(self.pipeline, "learnt_delay_s", None)
-        if d is None or self._learnt_logged:
+        if self._learnt_logged:
             return
-        self._learnt_logged = True
-        log.info(
-            "learnt: %s arrives %.0f ms %s against the accelerometer; aligned from now on "
-            "(delay_s: %.3f in the config aligns it from the start)",
-            getattr(self.pipeline, "force_message", "the force"),
-            1000 * abs(d),
-            "late" if d > 0 else "early",
-            getattr(self.pipeline, "force_delay_s", d) or d,
-        )
+        note = getattr(self.pipeline, "learnt_delay_note", lambda: None)()
+        if note is not None:
+            self._learnt_logged = True
+            log.info("%s", note)
 
     def _bus_error(self, exc: BaseException, where: str) -> None:
         kind = classify(exc)
