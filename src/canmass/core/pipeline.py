@@ -144,12 +144,9 @@ class Pipeline:
                 )
                 groups.append([c for c in cols if c >= 0])
         self._align = AlignState(self.rate, timeouts, groups)
-        # declared delays: samples are aligned at (frame time - delay), so ticks wait for the
-        # latest signal (``_lag``) and ages count from the frame times
         self._col_delay = np.zeros(len(keys))
-        for sl in self._slots.values():
-            self._col_delay[groups[sl.group]] = sl.delay
-        self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
+        self._lag = 0.0
+        self._refresh_delays()
         # the force's message: its lag against the accelerometer is learnt (core.timing)
         torque = cfg.signals[force_torque_role(cfg.force_model)][0]
         self._force_fid: int | None = None
@@ -673,10 +670,17 @@ class Pipeline:
         for fid, slot in self._slots.items():
             if (fid == self._force_fid) == (delay_s < 0):
                 slot.delay -= abs(delay_s)
-                self._col_delay[self._align.groups[slot.group]] = slot.delay
-        self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
+        self._refresh_delays()
         self.learnt_delay_s = float(delay_s)
         self.learnt_at = at
+
+    def _refresh_delays(self) -> None:
+        """Per aligner column, its message's delay, and the lag the ticks wait: samples are
+        aligned at (frame time − delay), so ticks wait for the latest signal and ages count
+        from the frame times."""
+        for sl in self._slots.values():
+            self._col_delay[self._align.groups[sl.group]] = sl.delay
+        self._lag = max(0.0, float(self._col_delay.max(initial=0.0)))
 
     def _update(self, t: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
         self.counters["rows"] = self._gstate.rows_seen
