@@ -31,6 +31,27 @@ def test_short_high_dynamics_drive_replays_within_1_percent(tmp_path: Path) -> N
     )
 
 
+def _scale_wheels(frames, ws, factors: dict[str, float]) -> list:  # type: ignore[no-untyped-def]
+    """The frames with the wheel-speed message ``ws`` re-encoded, each named signal times its
+    factor (a tyre of another rolling radius)."""
+    import can
+
+    out = []
+    for m in frames:
+        if m.arbitration_id == ws.frame_id:
+            d = ws.decode(m.data, decode_choices=False)
+            for name, k in factors.items():
+                d[name] *= k
+            m = can.Message(
+                timestamp=m.timestamp,
+                arbitration_id=m.arbitration_id,
+                is_extended_id=m.is_extended_id,
+                data=ws.encode(d, strict=False),
+            )
+        out.append(m)
+    return out
+
+
 @pytest.mark.parametrize(
     "factors",
     [{"WheelSpeedFL": 1.01, "WheelSpeedRL": 1.01}, {"WheelSpeedFL": 1.08}],
@@ -42,8 +63,6 @@ def test_a_tyre_mismatch_costs_only_the_learning(factors: dict[str, float]) -> N
     wheel (all-wheel drive) as 8 % slip. Without learning each wheel's scale not one row of
     this drive was used (all "cornering", or "slip"); now the first two minutes of calm
     driving are lost and the drive still ends within 1 %."""
-    import can
-
     from canmass.config import load_config
     from canmass.core.pipeline import Pipeline, feed_batches
     from canmass.dbc import load_dbc
@@ -54,26 +73,13 @@ def test_a_tyre_mismatch_costs_only_the_learning(factors: dict[str, float]) -> N
     ws = db.get_message_by_name("WheelSpeeds")
     res = simulate(cfg, mass_kg=2038.0, profile="high", duration_s=400.0, seed=1, db=db)
 
-    def scaled(m: can.Message) -> can.Message:
-        if m.arbitration_id != ws.frame_id:
-            return m
-        d = ws.decode(m.data, decode_choices=False)
-        for name, k in factors.items():
-            d[name] *= k
-        return can.Message(
-            timestamp=m.timestamp,
-            arbitration_id=m.arbitration_id,
-            is_extended_id=m.is_extended_id,
-            data=ws.encode(d, strict=False),
-        )
-
     def run(frames: list) -> tuple[Pipeline, float]:
         p = Pipeline(cfg, db)
         out = list(feed_batches(p, frames)) + p.finish()
         return p, out[-1].mass_kg / 2038.0 - 1.0
 
     clean, _ = run(list(res.frames))
-    p, err = run([scaled(m) for m in res.frames])
+    p, err = run(_scale_wheels(res.frames, ws, factors))
     assert p.counters["rows_used"] > 0.6 * clean.counters["rows_used"], p.gate_stats
     assert abs(err) < 0.01, err
     print(f"rows used {p.counters['rows_used']} of clean {clean.counters['rows_used']}, {err:+.2%}")
@@ -85,8 +91,6 @@ def test_saved_tyre_scales_spare_the_relearning() -> None:
     until the scales are relearnt. Implausible saved scales are refused."""
     import json
 
-    import can
-
     from canmass.config import load_config
     from canmass.core.pipeline import Pipeline, feed_batches
     from canmass.dbc import load_dbc
@@ -97,20 +101,7 @@ def test_saved_tyre_scales_spare_the_relearning() -> None:
     ws = db.get_message_by_name("WheelSpeeds")
 
     def scaled(frames) -> list:  # type: ignore[no-untyped-def]
-        out = []
-        for m in frames:
-            if m.arbitration_id == ws.frame_id:
-                d = ws.decode(m.data, decode_choices=False)
-                d["WheelSpeedFL"] *= 1.01
-                d["WheelSpeedRL"] *= 1.01
-                m = can.Message(
-                    timestamp=m.timestamp,
-                    arbitration_id=m.arbitration_id,
-                    is_extended_id=m.is_extended_id,
-                    data=ws.encode(d, strict=False),
-                )
-            out.append(m)
-        return out
+        return _scale_wheels(frames, ws, {"WheelSpeedFL": 1.01, "WheelSpeedRL": 1.01})
 
     first = scaled(
         simulate(cfg, mass_kg=2038.0, profile="high", duration_s=400.0, seed=1, db=db).frames
