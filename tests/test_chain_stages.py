@@ -20,6 +20,7 @@ from canmass.core.regress import (
     Regressor,
     RegressState,
     air_density,
+    power_flow_torque,
     rotating_mass,
     sin_grade,
     tractive_force_clutch,
@@ -392,6 +393,58 @@ def test_overrun_torque_divides_by_the_efficiency() -> None:
     assert m[0] == pytest.approx(-50 * 9 / (0.95 * 0.33))
     e = tractive_force_engine_power(np.array([-10.0]), np.array([200.0]), np.array([20.0]), 0.9, 2)
     assert e[0] == pytest.approx(-10 * 200 / (0.9 * 20))
+
+
+def _force_per_nm(cfg, gear: int) -> float:
+    veh = cfg.vehicle
+    return veh.gear_ratios[gear - 1] * veh.final_drive_ratio / veh.wheel_radius_m
+
+
+@pytest.mark.parametrize("hold", [1, 2, 5])  # the torque sent at 100, 50 and 20 Hz
+def test_power_flow_sign_does_not_rectify_the_torque_noise(hold: int) -> None:
+    """A true torque of 0 with 15 N·m of noise: B averages 0. Deciding η or 1/η on each tick's
+    own noisy torque (the raw sign) would give (η − 1/η)·σ/√(2π) (−10 N here)."""
+    cfg = load_config(None)
+    eta = cfg.vehicle.drivetrain_efficiency
+    n, sigma = 200_000 * hold, 15.0
+    rng = np.random.default_rng(7)
+    torque = np.repeat(rng.normal(0.0, sigma, n // hold + 1), hold)[:n]
+    k = _force_per_nm(cfg, 3)
+    raw = tractive_force_clutch(torque, np.full(n, cfg.vehicle.gear_ratios[2]), 1.0, eta, 1.0)
+    raw *= cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
+    rectified = (eta - 1.0 / eta) * k * sigma / math.sqrt(2.0 * math.pi)
+    assert raw.mean() == pytest.approx(rectified, rel=0.1)
+    r = Regressor(cfg)
+    st = RegressState()
+    blocks = [
+        r.run(st, _roles(len(c), clutch_torque=c), np.zeros(len(c), bool))[0]
+        for c in np.array_split(torque, 37)
+    ]  # blocks continue the smoothing
+    b = np.concatenate(blocks)[:, CH["B"]]
+    se = k * sigma * math.sqrt(hold / n)
+    assert abs(b.mean()) < 4.0 * se < 0.2 * abs(rectified), (b.mean(), se, rectified)
+    one, _ = r.run(RegressState(), _roles(n, clutch_torque=torque), np.zeros(n, bool))
+    np.testing.assert_allclose(one[:, CH["B"]], b, rtol=1e-9, atol=1e-6)
+
+
+def test_power_flow_follows_the_torque_sign_after_its_smoothing() -> None:
+    """A step from −50 to +100 N·m: 1/η before, η once the smoothed, 50 ms old torque is > 0
+    (within 0.3 s); stale ticks hold the last torque."""
+    cfg = load_config(None)
+    eta = cfg.vehicle.drivetrain_efficiency
+    k = _force_per_nm(cfg, 3)
+    torque = np.r_[np.full(200, -50.0), np.full(200, 100.0)]
+    torque[100:110] = np.nan
+    ch, _ = Regressor(cfg).run(
+        RegressState(), _roles(400, clutch_torque=torque), np.zeros(400, bool)
+    )
+    b = ch[:, CH["B"]]
+    np.testing.assert_allclose(b[:100], -50.0 * k / eta)
+    np.testing.assert_allclose(b[110:200], -50.0 * k / eta)
+    np.testing.assert_allclose(b[230:], 100.0 * k * eta)
+    assert np.all(b[200:205] == pytest.approx(100.0 * k / eta))  # still the 50 ms old sign
+    flow, st = power_flow_torque(torque[:3], (), 100.0, 0.16, 0.05)
+    assert len(st) == 5 and flow[0] == -50.0
 
 
 def test_group_sources_share_timestamps_and_skip_unusable_values() -> None:

@@ -8,6 +8,11 @@ Linear quantities (a_CAN, a_x = dv/dt, ρ/2·A·v², B, speeds) are formed per 1
 the low-pass filter so that filtering both sides keeps the linear relation exact;
 ``g cos α`` follows from the filtered a_CAN and dv/dt after filtering (``finish_rows``).
 
+The drivetrain's losses act in the direction of the power flow (η in traction, 1/η on overrun).
+That direction is the sign of the torque smoothed at the model's bandwidth, 50 ms old
+(:func:`power_flow_torque`), not of each tick's noisy sample: a per-tick sign rectifies the
+torque noise near zero torque and biases the mass high.
+
 Beyond the paper, a steady wind (``wind_model``, with a ``yaw_rate`` role): a wind of speed W from
 the direction ψ_w adds ρ/2·A·c_x·((v + W·cos(ψ − ψ_w))² − v²) ≈ c_x·W·ρ·A·v·cos(ψ − ψ_w) to the
 resistance, ψ the heading integrated from the yaw rate. Its along-road part changes at every bend,
@@ -23,6 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from canmass.config import R_DRY_AIR, WHEEL_ROLES, Config, G
 
@@ -39,6 +45,13 @@ YAW_OFFSET_TAU_S = 600.0
 #: The fit while driving replaces the standstill mean once its standard error is below this.
 YAW_OFFSET_SE_MAX = math.radians(0.05)
 
+#: Force model → the torque role whose sign gives the power flow (the motor model's otherwise).
+FLOW_ROLE = {"clutch_torque": "clutch_torque", "engine_power": "engine_torque"}
+
+#: Age of the smoothed torque that decides the power flow (power_flow_torque): its own noise,
+#: held over several ticks by signals sent at 20 Hz or faster, stays out of the decision.
+FLOW_LAG_S = 0.05
+
 #: Event bits per tick (any set bit excludes the tick, dilated by the gate).
 EV_STALE = 1
 EV_BRAKE = 2
@@ -54,24 +67,75 @@ def drivetrain_efficiency(power_sign: np.ndarray, eta: float) -> np.ndarray:
     return np.where(power_sign >= 0, eta, 1.0 / eta)
 
 
+def power_flow_torque(
+    torque: np.ndarray, state: tuple[float, ...], rate_hz: float, tau_s: float, lag_s: float
+) -> tuple[np.ndarray, tuple[float, ...]]:
+    """The torque whose sign gives the power flow to :func:`drivetrain_efficiency`: a first-order
+    low-pass (time constant ``tau_s``) of the torque signal, ``lag_s`` old. ``state`` continues
+    the previous block (its last smoothed values, the newest last; empty: start at the first
+    sample); stale (NaN) samples hold the last value. Returns ``(flow per tick, new state)``;
+    pure.
+
+    Why: the efficiency is a step in the sign of the torque. Decided per tick on the raw signal,
+    it rectifies the signal's noise: near zero torque, E[η(T)·T] = (η − 1/η)·σ_T/√(2π) < 0 for a
+    true torque of 0, so B is biased low exactly where the car rolls with little torque, and the
+    mass comes out high. The smoothing makes the sign a property of the torque, not of its
+    noise; the lag keeps the tick's own noise (held over a few ticks when the signal is sent
+    slower than the grid) out of the decision, so E[η(flow)·noise] = 0.
+    """
+    n = len(torque)
+    k = max(1, round(lag_s * rate_hz))
+    if n == 0:
+        return np.empty(0), state
+    x = np.asarray(torque, dtype=float)
+    finite = np.isfinite(x)
+    first = float(x[finite][0]) if finite.any() else 0.0
+    x0 = state[-1] if state else first  # where the smoothing starts
+    if not finite.all():  # stale samples hold the last finite one (x0 before the first)
+        idx = np.maximum.accumulate(np.where(finite, np.arange(n), -1))
+        x = np.where(idx >= 0, x[np.maximum(idx, 0)], x0)
+    a = 1.0 - math.exp(-1.0 / (rate_hz * tau_s))
+    y, _ = signal.lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * x0])
+    prev = np.array(state if state else (float(y[0]),) * k)[-k:]
+    full = np.concatenate((prev, y))
+    return full[:n], tuple(float(v) for v in full[-k:])
+
+
 def tractive_force_clutch(
-    torque: np.ndarray, gear_ratio: np.ndarray, final_drive: float, eta: float, radius: float
+    torque: np.ndarray,
+    gear_ratio: np.ndarray,
+    final_drive: float,
+    eta: float,
+    radius: float,
+    flow: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn."""
-    return torque * gear_ratio * final_drive * drivetrain_efficiency(torque, eta) / radius
+    """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn.
+    ``flow``: the torque whose sign picks η or 1/η (:func:`power_flow_torque`; None: ``torque``)."""
+    eff = drivetrain_efficiency(torque if flow is None else flow, eta)
+    return torque * gear_ratio * final_drive * eff / radius
 
 
 def tractive_force_engine_power(
-    torque: np.ndarray, omega: np.ndarray, v: np.ndarray, eta: float, v_floor: float
+    torque: np.ndarray,
+    omega: np.ndarray,
+    v: np.ndarray,
+    eta: float,
+    v_floor: float,
+    flow: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``."""
+    """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``.
+    ``flow``: the torque whose sign picks η or 1/η (ω > 0; None: the power's sign)."""
     power = torque * omega
-    return drivetrain_efficiency(power, eta) * power / np.maximum(np.abs(v), v_floor)
+    eff = drivetrain_efficiency(power if flow is None else flow, eta)
+    return eff * power / np.maximum(np.abs(v), v_floor)
 
 
-def tractive_force_motor(torque: np.ndarray, ratio: float, eta: float, radius: float) -> np.ndarray:
-    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn (1/η recuperating)."""
-    return torque * ratio * drivetrain_efficiency(torque, eta) / radius
+def tractive_force_motor(
+    torque: np.ndarray, ratio: float, eta: float, radius: float, flow: np.ndarray | None = None
+) -> np.ndarray:
+    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn (1/η recuperating).
+    ``flow``: the torque whose sign picks η or 1/η (None: ``torque``)."""
+    return torque * ratio * drivetrain_efficiency(torque if flow is None else flow, eta) / radius
 
 
 def rotating_mass(inertia_kgm2: np.ndarray | float, radius: float) -> np.ndarray | float:
@@ -161,6 +225,7 @@ class RegressState:
 
     v_prev: float = np.nan
     gear_prev: float = np.nan
+    flow: tuple[float, ...] = ()  #: the power-flow torque's last values (power_flow_torque)
     heading: float = 0.0  #: integrated yaw rate, rad (kept across gaps: the best guess)
     yaw_offset: float = 0.0  #: the yaw rate's offset b in use, rad/s (see Regressor.heading)
     #: forgetting sums of the offset fit: Σw, Σw·v, Σw·v², Σw·d, Σw·v·d, Σw·d², Σ1, and of the
@@ -171,6 +236,7 @@ class RegressState:
         """A gap: the differences restart; the heading and the yaw offset carry on."""
         self.v_prev = np.nan
         self.gear_prev = np.nan
+        self.flow = ()
 
 
 class Regressor:
@@ -187,6 +253,9 @@ class Regressor:
         self.pitch = veh.pitch_gradient_deg_per_g
         self.final = veh.final_drive_ratio
         self.has_gear = cfg.has("gear")
+        #: the torque whose smoothed sign gives the power flow, and the smoothing time constant
+        self.flow_role = FLOW_ROLE.get(self.model, "motor_torque")
+        self.flow_tau = 1.0 / (2.0 * math.pi * cfg.filter.cutoff_hz)
         self.ratios = np.array((0.0, *veh.gear_ratios))  # index = gear number, 0 = neutral
         if veh.gear_inertia_kgm2:
             inertia = np.array((veh.rotating_inertia_kgm2, *veh.gear_inertia_kgm2))
@@ -243,7 +312,10 @@ class Regressor:
             )
         else:
             m_rot = np.full(n, self.m_rot_default)
-        force = self.tractive_force(roles, v, gear_idx)
+        flow, state.flow = power_flow_torque(
+            roles[self.flow_role], state.flow, self.rate_hz, self.flow_tau, FLOW_LAG_S
+        )
+        force = self.tractive_force(roles, v, gear_idx, flow)
         if self.model == "engine_power":
             ev |= (np.abs(v) < self.v_floor) * np.uint8(EV_LOW_SPEED)
         if "brake" in roles:
@@ -281,21 +353,27 @@ class Regressor:
         return np.where(valid, gear, 0).astype(np.int64), valid
 
     def tractive_force(
-        self, roles: dict[str, np.ndarray], v: np.ndarray, gear_idx: np.ndarray | None
+        self,
+        roles: dict[str, np.ndarray],
+        v: np.ndarray,
+        gear_idx: np.ndarray | None,
+        flow: np.ndarray | None = None,
     ) -> np.ndarray:
         """Eq. 11's F from the force model's roles (``gear_idx`` from :meth:`gear_index`, used
-        by the clutch-torque model)."""
+        by the clutch-torque model; ``flow`` the power-flow torque, :func:`power_flow_torque`)."""
         if self.model == "clutch_torque":
             assert gear_idx is not None
             ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
             return tractive_force_clutch(
-                roles["clutch_torque"], ratio, self.final, self.eta, self.radius
+                roles["clutch_torque"], ratio, self.final, self.eta, self.radius, flow
             )
         if self.model == "engine_power":
             return tractive_force_engine_power(
-                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor
+                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor, flow
             )
-        return tractive_force_motor(roles["motor_torque"], self.motor_ratio, self.eta, self.radius)
+        return tractive_force_motor(
+            roles["motor_torque"], self.motor_ratio, self.eta, self.radius, flow
+        )
 
     def heading(
         self,
