@@ -16,6 +16,7 @@ from canmass.core.gate import Gate, GateState
 from canmass.core.regress import (
     CH,
     EV_BRAKE,
+    EV_OVERRUN,
     EV_SHIFT,
     Regressor,
     RegressState,
@@ -445,6 +446,31 @@ def test_power_flow_follows_the_torque_sign_after_its_smoothing() -> None:
     assert np.all(b[200:205] == pytest.approx(100.0 * k / eta))  # still the 50 ms old sign
     flow, st = power_flow_torque(torque[:3], (), 100.0, 0.16, 0.05)
     assert len(st) == 5 and flow[0] == -50.0
+
+
+def test_overrun_is_excluded_only_when_configured() -> None:
+    """Engine braking (the smoothed torque < 0) is used by default, with F = T·i/(η·r); with
+    ``gate.exclude_overrun: true`` it is an event the gate counts under its own name."""
+    import dataclasses
+
+    cfg = load_config(None)
+    assert not cfg.gate.exclude_overrun
+    torque = np.r_[np.full(100, 50.0), np.full(100, -30.0), np.full(100, 50.0)]
+    roles = _roles(300, clutch_torque=torque)
+    _, ev = Regressor(cfg).run(RegressState(), roles, np.zeros(300, bool))
+    assert not ((ev & EV_OVERRUN) != 0).any()
+    cfg2 = dataclasses.replace(cfg, gate=dataclasses.replace(cfg.gate, exclude_overrun=True))
+    _, ev2 = Regressor(cfg2).run(RegressState(), roles, np.zeros(300, bool))
+    over = (ev2 & EV_OVERRUN) != 0
+    # the sign switches once the smoothed torque (0.16 s) of 50 ms before crosses zero
+    assert not over[:115].any() and over[125:210].all() and not over[220:].any()
+    f = np.zeros((300, len(CH)))
+    f[:, CH["v"]] = 20.0
+    f[:, CH["acc"]] = 0.5
+    gate = Gate(cfg2.gate, 100.0, 10.0)
+    st = GateState()
+    gate.run(st, np.arange(300), np.arange(300) / 100.0, f, ev2)
+    assert st.excluded_by.get("overrun", 0) >= 9
 
 
 def test_group_sources_share_timestamps_and_skip_unusable_values() -> None:

@@ -91,6 +91,10 @@ def test_invalid_yaml_names_line(tmp_path: Path) -> None:
             "vehicle.gear_inertia_kgm2: has 1 entries, gear_ratios has 7",
         ),
         (lambda d: d.pop("dbc"), "dbc: is required"),
+        (
+            lambda d: d["gate"].update(exclude_overrun="yes"),
+            "gate.exclude_overrun: must be true or false",
+        ),
     ],
 )
 def test_each_mistake_is_named(tmp_path: Path, edit, expected: str) -> None:

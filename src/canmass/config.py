@@ -183,6 +183,11 @@ class GateSettings:
     #: the limit); a settling dilation would only repeat it, and with noisy wheel speeds every
     #: noise spike above the limit would cost ``dilate_s`` of rows.
     corner_dilate_s: float = 0.0
+    #: true: rows in overrun (engine braking, recuperation: the smoothed torque < 0) are not used.
+    #: Their force rests on the losses' direction and size (F = T·i/(η·r) against T·i·η/r: 15 %
+    #: of the force at η = 0.93) and on the ECU's drag-torque model; but they carry most of the
+    #: deceleration, so leaving them out costs accuracy (see the README's "Overrun")
+    exclude_overrun: bool = False
 
 
 @dataclass(frozen=True)
@@ -550,7 +555,9 @@ def parse_config(data: Any, path: Path) -> Config:
         **{
             k: r.number(g_m, k, "gate", getattr(gd, k), lo=0.0)
             for k in GateSettings.__dataclass_fields__
-        }
+            if k != "exclude_overrun"
+        },
+        exclude_overrun=r.flag(g_m, "exclude_overrun", "gate", gd.exclude_overrun),
     )
 
     e_raw = top.get("estimator", {})

@@ -55,6 +55,7 @@ REASONS = {
     64: "speed",
     128: "slip",
     256: "cornering",
+    512: "overrun",
 }
 
 

@@ -59,6 +59,9 @@ EV_OPEN_CLUTCH = 4  #: gear 0: neutral or clutch open (coasting)
 EV_GEAR_INVALID = 8
 EV_SHIFT = 16
 EV_LOW_SPEED = 32  #: engine_power model: v too small to divide by
+#: overrun (engine braking, recuperation: the power-flow torque < 0), with ``gate.exclude_overrun``
+#: (bits 64-256 are the gate's own)
+EV_OVERRUN = 512
 
 
 def drivetrain_efficiency(power_sign: np.ndarray, eta: float) -> np.ndarray:
@@ -253,6 +256,7 @@ class Regressor:
         self.pitch = veh.pitch_gradient_deg_per_g
         self.final = veh.final_drive_ratio
         self.has_gear = cfg.has("gear")
+        self.exclude_overrun = cfg.gate.exclude_overrun
         #: the torque whose smoothed sign gives the power flow, and the smoothing time constant
         self.flow_role = FLOW_ROLE.get(self.model, "motor_torque")
         self.flow_tau = 1.0 / (2.0 * math.pi * cfg.filter.cutoff_hz)
@@ -279,7 +283,7 @@ class Regressor:
     def run(
         self, state: RegressState, roles: dict[str, np.ndarray], stale: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One aligned block → (channels (n, len(CHANNELS)), event bits (n,) uint8).
+        """One aligned block → (channels (n, len(CHANNELS)), event bits (n,) uint16).
 
         ``roles`` maps a role to its held SI values (brake: the OR of its sources, already 0/1;
         ambient roles NaN where stale). ``stale`` marks ticks where a required role is stale.
@@ -287,7 +291,7 @@ class Regressor:
         v = roles["vehicle_speed"]
         n = len(v)
         out = np.zeros((n, self.width))
-        ev = stale.astype(np.uint8) * np.uint8(EV_STALE)
+        ev = stale.astype(np.uint16) * np.uint16(EV_STALE)
         acc = roles["acceleration"]
         v_prev = np.concatenate(([state.v_prev], v[:-1])) if n else v
         dvdt = (v - v_prev) * self.rate_hz
@@ -299,10 +303,10 @@ class Regressor:
             gear = np.rint(roles["gear"])
             gear_prev = np.concatenate(([state.gear_prev], gear[:-1])) if n else gear
             gear_idx, valid_gear = self.gear_index(gear)
-            ev |= (~valid_gear) * np.uint8(EV_GEAR_INVALID)
-            ev |= (valid_gear & (gear == 0)) * np.uint8(EV_OPEN_CLUTCH)
+            ev |= (~valid_gear) * np.uint16(EV_GEAR_INVALID)
+            ev |= (valid_gear & (gear == 0)) * np.uint16(EV_OPEN_CLUTCH)
             changed = np.isfinite(gear_prev) & np.isfinite(gear) & (gear != gear_prev)
-            ev |= (changed) * np.uint8(EV_SHIFT)
+            ev |= (changed) * np.uint16(EV_SHIFT)
             if n:
                 state.gear_prev = float(gear[-1])
         if gear_idx is not None and len(self.cfg.vehicle.gear_inertia_kgm2):
@@ -316,10 +320,12 @@ class Regressor:
             roles[self.flow_role], state.flow, self.rate_hz, self.flow_tau, FLOW_LAG_S
         )
         force = self.tractive_force(roles, v, gear_idx, flow)
+        if self.exclude_overrun:
+            ev |= (flow < 0.0) * np.uint16(EV_OVERRUN)
         if self.model == "engine_power":
-            ev |= (np.abs(v) < self.v_floor) * np.uint8(EV_LOW_SPEED)
+            ev |= (np.abs(v) < self.v_floor) * np.uint16(EV_LOW_SPEED)
         if "brake" in roles:
-            ev |= (roles["brake"] != 0) * np.uint8(EV_BRAKE)
+            ev |= (roles["brake"] != 0) * np.uint16(EV_BRAKE)
         rho = self.density(roles, n)
         out[:, CH["acc"]] = pitch_corrected(acc, dvdt, self.pitch)
         out[:, CH["dvdt"]] = dvdt
@@ -339,7 +345,7 @@ class Regressor:
             out[:, CH["wx"]], out[:, CH["wy"]] = wind_regressors(rho, self.area, v, psi)
         bad = ~np.isfinite(out)
         if bad.any():
-            ev |= (bad.any(axis=1)) * np.uint8(EV_STALE)
+            ev |= (bad.any(axis=1)) * np.uint16(EV_STALE)
             out[bad] = 0.0
         return out, ev
 

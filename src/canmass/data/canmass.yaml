@@ -74,6 +74,8 @@ gate:                              # paper IV-C driving-state observer, plus cor
                                    # gear signal is not in step with the engaged ratio
   corner_dilate_s: 0.0            # cornering is tested on the filtered wheel speeds: no
                                    # settling dilation needed after it
+  exclude_overrun: false           # true: engine braking / recuperation rows are not used (for
+                                   # overrun losses that do not follow F = T*i/(eta*r))
 
 estimator:
   method: tls                      # tls | rls
