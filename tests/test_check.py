@@ -274,3 +274,37 @@ def test_check_yaw_rate_of_a_simulated_drive(tmp_path, capsys) -> None:
     rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(log))
     assert "yaw_rate: values" in out and "check unit/scale" in out
     assert "yaw_rate's scale against the wheel speeds is far from 1" in out
+
+
+@pytest.mark.parametrize("by_power_flow", [True, False])
+def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_power_flow) -> None:
+    """A drive whose overrun losses follow the model (η by the power flow): the masses with and
+    without the overrun rows agree; with η in both directions (F = T·i·η/r on overrun too) they
+    do not, and check says which setting to consider. Same drive, same seed."""
+    import re
+
+    from canmass.sim.scenario import simulate as simulate_drive
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate_drive(
+        cfg,
+        mass_kg=2038.0,
+        profile="low",
+        duration_s=600.0,
+        seed=3,
+        db=db,
+        efficiency_by_power_flow=by_power_flow,
+    )
+    log = tmp_path / "drive.log"
+    write_candump(log, res.frames)
+    rc, out, _ = _check(capsys, str(log))
+    assert rc == 0
+    line = next(x for x in out.splitlines() if x.startswith("overrun rows"))
+    z = float(re.search(r"z = ([+-][0-9.]+)", line).group(1))
+    if by_power_flow:
+        assert abs(z) <= 1.0, line
+        assert "overrun rows disagree" not in out
+    else:
+        assert z > 1.0, line
+        assert "consider gate.exclude_overrun: true" in out

@@ -7,7 +7,8 @@ exit 2; warnings are printed and do not fail. With a LOG: per role, the frames f
 the frames that fail to decode and the range of the SI values (a wrong unit or sign shows here),
 the accelerometer against d(vehicle_speed)/dt, the yaw rate against the wheel speeds, and the
 timing of the force's torque and of the accelerometer (``lag_check``: a signal that arrives late
-biases the mass; ``delay_s`` aligns it).
+biases the mass; ``delay_s`` aligns it), and whether the overrun rows agree with the rest
+(``overrun_check``: the log replayed with and without them).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import itertools
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,11 @@ LAG_AGREE_S = 0.02
 LAG_WARN_S = 0.02
 #: Moving time (s, at >= ``YAW_CHECK_MIN_MPS``, brake released) a lag needs.
 LAG_MIN_S = 30.0
+#: overrun check: warn when the masses with and without the overrun rows differ by more than this
+#: many (combined) standard deviations. The two share the traction rows, so under a right loss
+#: model the difference is small against that combined std: |z| ≤ 0.8 on 20 simulated 10-min
+#: drives whose overrun losses follow the model; 15 of 20 above 1 with η in both directions.
+OVERRUN_Z_WARN = 1.0
 
 
 def add_parser(subparsers: Any) -> None:
@@ -430,6 +436,59 @@ def _force_series(cfg: Any, series: Any) -> tuple[np.ndarray, np.ndarray] | None
     return t, reg.tractive_force(roles, np.interp(t, *speed), gear_idx)
 
 
+@dataclass
+class OverrunCheck:
+    """The log's final estimate using the overrun rows and without them."""
+
+    with_kg: float
+    with_std_kg: float
+    without_kg: float
+    without_std_kg: float
+    overrun_rows: int  #: rows the gate left out as overrun in the second replay
+
+    @property
+    def z(self) -> float:
+        s = math.hypot(self.with_std_kg, self.without_std_kg)
+        return (self.with_kg - self.without_kg) / s if s > 0 else math.nan
+
+
+def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
+    """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``); None
+    when the log has no overrun rows or either replay has no estimate."""
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.shell.logs import TolerantLog
+
+    out = []
+    excluded = 0
+    for ex in (False, True):
+        c = replace(cfg, gate=replace(cfg.gate, exclude_overrun=ex))
+        pipe = Pipeline(c, db)
+        for _ in feed_batches(pipe, TolerantLog(path)):
+            pass
+        est = pipe.finish()[-1]
+        out.append(est)
+        if ex:
+            excluded = int(pipe.gate_stats["excluded_by"].get("overrun", 0))
+    a, b = out
+    finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in out)
+    if excluded == 0 or not finite:
+        return None
+    return OverrunCheck(a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded)
+
+
+def _print_overrun(o: OverrunCheck, excluding: bool) -> None:
+    print(
+        f"overrun rows ({o.overrun_rows}): mass {o.with_kg:.0f} ± "
+        f"{o.with_std_kg:.0f} kg with them, {o.without_kg:.0f} ± {o.without_std_kg:.0f} kg "
+        f"without (z = {o.z:+.1f})"
+    )
+    if abs(o.z) > OVERRUN_Z_WARN and not excluding:
+        print(
+            "warning: the overrun rows disagree with the rest: their losses may not follow "
+            "F = T·i/(η·r) (or the ECU's drag torque is off); consider gate.exclude_overrun: true"
+        )
+
+
 def _print_lag(what: str, message: str, lag: LagCheck, declared: float) -> None:
     h1, h2 = lag.halves
     print(
@@ -569,6 +628,9 @@ def main(args: argparse.Namespace) -> int:
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2
+    over = overrun_check(cfg, loaded.db, args.log)
+    if over is not None:
+        _print_overrun(over, cfg.gate.exclude_overrun)
     for e in log_errors:
         print(e, file=sys.stderr)
     return 2 if log_errors else 0
