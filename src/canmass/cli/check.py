@@ -61,8 +61,8 @@ LAG_WARN_S = 0.02
 LAG_MIN_S = 30.0
 #: overrun check: warn when the masses with and without the overrun rows differ by more than this
 #: many (combined) standard deviations. The two share the traction rows, so under a right loss
-#: model the difference is small against that combined std: |z| ≤ 0.8 on 20 simulated 10-min
-#: drives whose overrun losses follow the model; 15 of 20 above 1 with η in both directions.
+#: model the difference is small against that combined std: |z| ≤ 0.85 on 20 simulated 10-min
+#: drives whose overrun losses follow the model; 13 of 20 above 1 with η in both directions.
 OVERRUN_Z_WARN = 1.0
 
 
