@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from canmass.config import R_DRY_AIR, WHEEL_ROLES, Config, G
+from canmass.config import R_DRY_AIR, WHEEL_ROLES, Config, G, force_torque_role
 
 #: Channels the regress stage hands to the filter, in this column order.
 CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr", "wx", "wy")
@@ -44,9 +44,6 @@ YAW_FIT_MIN_MPS = 3.0
 YAW_OFFSET_TAU_S = 600.0
 #: The fit while driving replaces the standstill mean once its standard error is below this.
 YAW_OFFSET_SE_MAX = math.radians(0.05)
-
-#: Force model → the torque role whose sign gives the power flow (the motor model's otherwise).
-FLOW_ROLE = {"clutch_torque": "clutch_torque", "engine_power": "engine_torque"}
 
 #: Age of the smoothed torque that decides the power flow (power_flow_torque): its own noise,
 #: held over several ticks by signals sent at 20 Hz or faster, stays out of the decision.
@@ -258,7 +255,7 @@ class Regressor:
         self.has_gear = cfg.has("gear")
         self.exclude_overrun = cfg.gate.exclude_overrun
         #: the torque whose smoothed sign gives the power flow, and the smoothing time constant
-        self.flow_role = FLOW_ROLE.get(self.model, "motor_torque")
+        self.flow_role = force_torque_role(self.model)
         self.flow_tau = 1.0 / (2.0 * math.pi * cfg.filter.cutoff_hz)
         self.ratios = np.array((0.0, *veh.gear_ratios))  # index = gear number, 0 = neutral
         if veh.gear_inertia_kgm2:
