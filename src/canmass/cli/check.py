@@ -453,24 +453,23 @@ class OverrunCheck:
 
 
 def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
-    """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``); None
-    when the log has no overrun rows or either replay has no estimate."""
-    from canmass.core.pipeline import Pipeline, feed_batches
+    """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``), both
+    fed from one read of it in ``feed_batches``' batches; None when the log has no overrun rows
+    or either replay has no estimate."""
+    from canmass.core.pipeline import FEED_BATCH, Pipeline
     from canmass.shell.logs import TolerantLog
 
-    out = []
-    excluded = 0
-    for ex in (False, True):
-        c = replace(cfg, gate=replace(cfg.gate, exclude_overrun=ex))
-        pipe = Pipeline(c, db)
-        for _ in feed_batches(pipe, TolerantLog(path)):
-            pass
-        est = pipe.finish()[-1]
-        out.append(est)
-        if ex:
-            excluded = int(pipe.gate_stats["excluded_by"].get("overrun", 0))
-    a, b = out
-    finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in out)
+    pipes = [
+        Pipeline(replace(cfg, gate=replace(cfg.gate, exclude_overrun=ex)), db)
+        for ex in (False, True)
+    ]
+    frames = iter(TolerantLog(path))
+    while chunk := list(itertools.islice(frames, FEED_BATCH)):
+        for pipe in pipes:
+            pipe.feed(iter(chunk))
+    a, b = (pipe.finish()[-1] for pipe in pipes)
+    excluded = int(pipes[1].gate_stats["excluded_by"].get("overrun", 0))
+    finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in (a, b))
     if excluded == 0 or not finite:
         return None
     return OverrunCheck(a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded)
