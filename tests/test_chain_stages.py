@@ -411,8 +411,9 @@ def test_power_flow_sign_does_not_rectify_the_torque_noise(hold: int) -> None:
     rng = np.random.default_rng(7)
     torque = np.repeat(rng.normal(0.0, sigma, n // hold + 1), hold)[:n]
     k = _force_per_nm(cfg, 3)
-    raw = tractive_force_clutch(torque, np.full(n, cfg.vehicle.gear_ratios[2]), 1.0, eta, 1.0)
-    raw *= cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
+    veh = cfg.vehicle
+    ratio = np.full(n, veh.gear_ratios[2])
+    raw = tractive_force_clutch(torque, ratio, veh.final_drive_ratio, eta, veh.wheel_radius_m)
     rectified = (eta - 1.0 / eta) * k * sigma / math.sqrt(2.0 * math.pi)
     assert raw.mean() == pytest.approx(rectified, rel=0.1)
     r = Regressor(cfg)
