@@ -90,6 +90,9 @@ estimator:
   learn_delay: true                # learn how late the force's message is against the
                                    # accelerometer (>= 50 ms, clear evidence) and align it;
                                    # canmass check measures it, delay_s declares it
+  learn_overrun: true              # tell from the data whether the drivetrain's overrun
+                                   # (engine braking) force is T*i/(eta*r), T*i*eta/r or
+                                   # neither (then fitted); false: T*i/(eta*r) always
 
 output:
   message: MassEstimate

@@ -218,5 +218,6 @@ def test_open_pipeline_defaults() -> None:
     cfg, p = open_pipeline(None)
     assert cfg.force_model == "clutch_torque"
     assert p.ids == frozenset({0xC0, 0xD0, 0x130, 0x1A0, 0x1B0, 0x3A0})
-    assert len(p.noise_std) == 6 and p.noise_std[0] == 0.0  # 3 inputs + the wind's 2, and B
-    assert all(s > 0 for s in p.noise_std[1:])
+    # 3 inputs + the wind's 2 + the overrun force (exact, like g·cos α), and B
+    assert len(p.noise_std) == 7 and p.noise_std[0] == 0.0 and p.noise_std[5] == 0.0
+    assert all(s > 0 for i, s in enumerate(p.noise_std) if i not in (0, 5))

@@ -278,9 +278,11 @@ def test_check_yaw_rate_of_a_simulated_drive(tmp_path, capsys) -> None:
 
 @pytest.mark.parametrize("by_power_flow", [True, False])
 def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_power_flow) -> None:
-    """A drive whose overrun losses follow the model (η by the power flow): the masses with and
-    without the overrun rows agree; with η in both directions (F = T·i·η/r on overrun too) they
-    do not, and check says which setting to consider. Same drive, same seed."""
+    """A drive whose overrun losses follow the power flow (1/η on overrun) and the same drive
+    with η in both directions (F = T·i·η/r on overrun too). Learning the overrun model (the
+    default), check names the right one and the masses with and without the overrun rows
+    agree; with the learning off, the η drive's overrun rows disagree and check says which
+    settings to consider. Same drive, same seed."""
     import re
 
     from canmass.sim.scenario import simulate as simulate_drive
@@ -298,13 +300,24 @@ def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_powe
     )
     log = tmp_path / "drive.log"
     write_candump(log, res.frames)
+
+    def z_of(out: str) -> float:
+        line = next(x for x in out.splitlines() if x.startswith("overrun rows"))
+        return float(re.search(r"z = ([+-][0-9.]+)", line).group(1))
+
     rc, out, _ = _check(capsys, str(log))
     assert rc == 0
-    line = next(x for x in out.splitlines() if x.startswith("overrun rows"))
-    z = float(re.search(r"z = ([+-][0-9.]+)", line).group(1))
+    model = "F = T·i/(η·r)" if by_power_flow else "F = T·i·η/r"
+    assert f"overrun force: {model}" in out, out
+    assert abs(z_of(out)) <= 1.0, out
+    assert "overrun rows disagree" not in out
+    doc = default_doc()
+    doc["estimator"]["learn_overrun"] = False
+    rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(log))
+    assert rc == 0 and "overrun force:" not in out
     if by_power_flow:
-        assert abs(z) <= 1.0, line
+        assert abs(z_of(out)) <= 1.0, out
         assert "overrun rows disagree" not in out
     else:
-        assert z > 1.0, line
-        assert "consider gate.exclude_overrun: true" in out
+        assert z_of(out) > 1.0, out
+        assert "consider estimator.learn_overrun: true, or gate.exclude_overrun: true" in out

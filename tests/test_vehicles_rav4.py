@@ -90,7 +90,7 @@ def test_a_raw_yaw_rate_costs_no_precision(replayed, frames, tmp_path) -> None: 
         doc["signals"]["yaw_rate"] = {"message": "KINEMATICS", "signal": "YAW_RATE"}
 
     pipe, out = _replay(_variant(tmp_path, add_yaw), frames)
-    assert pipe.estimator.n_inputs == 5
+    assert pipe.estimator.n_inputs == 6  # the paper's 3, the wind's 2, the overrun force
     assert not pipe.estimator._wind_used
     ref = replayed[1][-1]
     assert out[-1].mass_kg == pytest.approx(ref.mass_kg, rel=1e-9)

@@ -207,6 +207,9 @@ class EstimatorSettings:
     #: learn how late the force's message is against the accelerometer and align it once the
     #: evidence is strong (``canmass.core.timing``), on top of any declared ``delay_s``
     learn_delay: bool = True
+    #: learn the drivetrain's efficiency on overrun (``canmass.core.estimator``, overrun models):
+    #: 1/η (the losses follow the power flow), η (a constant efficiency) or a fitted one
+    learn_overrun: bool = True
 
 
 @dataclass(frozen=True)
@@ -589,6 +592,7 @@ def parse_config(data: Any, path: Path) -> Config:
         load_change=bool(e_m.get("load_change", ed.load_change)),
         wind_model=r.flag(e_m, "wind_model", "estimator", ed.wind_model),
         learn_delay=r.flag(e_m, "learn_delay", "estimator", ed.learn_delay),
+        learn_overrun=r.flag(e_m, "learn_overrun", "estimator", ed.learn_overrun),
     )
 
     o_m = r.mapping(top.get("output"), "output")

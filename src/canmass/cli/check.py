@@ -445,6 +445,8 @@ class OverrunCheck:
     without_kg: float
     without_std_kg: float
     overrun_rows: int  #: rows the gate left out as overrun in the second replay
+    model: str | None = None  #: the overrun efficiency model the first replay ended with
+    coefficient: float = 0.0  #: its overrun column's coefficient (1/η − k)
 
     @property
     def z(self) -> float:
@@ -472,19 +474,36 @@ def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
     finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in (a, b))
     if excluded == 0 or not finite:
         return None
-    return OverrunCheck(a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded)
+    est = pipes[0].estimator
+    model = getattr(est, "overrun_model", None)
+    coef = float(getattr(est, "overrun_coefficient", 0.0))
+    return OverrunCheck(a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded, model, coef)
 
 
-def _print_overrun(o: OverrunCheck, excluding: bool) -> None:
+#: How ``canmass check`` names the overrun efficiency models of the estimator.
+OVERRUN_WORDS = {
+    "1/eta": "F = T·i/(η·r), the losses by the power flow",
+    "eta": "F = T·i·η/r, a constant efficiency",
+    "fitted": "fitted",
+}
+
+
+def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
+    if o.model is not None:
+        k = 1.0 / cfg.vehicle.drivetrain_efficiency - o.coefficient
+        print(f"overrun force: {OVERRUN_WORDS.get(o.model, o.model)} (k = {k:.3f} on T·i/r)")
     print(
         f"overrun rows ({o.overrun_rows}): mass {o.with_kg:.0f} ± "
         f"{o.with_std_kg:.0f} kg with them, {o.without_kg:.0f} ± {o.without_std_kg:.0f} kg "
         f"without (z = {o.z:+.1f})"
     )
-    if abs(o.z) > OVERRUN_Z_WARN and not excluding:
+    if abs(o.z) > OVERRUN_Z_WARN and not cfg.gate.exclude_overrun:
+        hint = "gate.exclude_overrun: true"
+        if not cfg.estimator.learn_overrun:
+            hint = "estimator.learn_overrun: true, or " + hint
         print(
             "warning: the overrun rows disagree with the rest: their losses may not follow "
-            "F = T·i/(η·r) (or the ECU's drag torque is off); consider gate.exclude_overrun: true"
+            f"the model (or the ECU's drag torque is off); consider {hint}"
         )
 
 
@@ -629,7 +648,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     over = overrun_check(cfg, loaded.db, args.log)
     if over is not None:
-        _print_overrun(over, cfg.gate.exclude_overrun)
+        _print_overrun(over, cfg)
     for e in log_errors:
         print(e, file=sys.stderr)
     return 2 if log_errors else 0

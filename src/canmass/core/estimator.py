@@ -6,6 +6,15 @@ and ``B`` carry the (filtered) noise stds ``noise_std`` (4 values, one per colum
 the solver adds an online equation-error estimate to ``B`` (``adapt_output``, see
 :func:`canmass.core.tls.solve_from_r`) because unmodelled forces, not sensor noise, dominate.
 
+Extra columns (beyond the paper) follow the model's 3: the wind model's two
+(:meth:`MassEstimator._choose_model`) and the overrun force at unit efficiency
+(``overrun_column``, exact; :func:`canmass.core.regress.overrun_force`). B carries the overrun
+force with 1/η; the overrun column's coefficient ``d = 1/η − k`` is 0 when the car's overrun
+efficiency k is 1/η, ``1/η − η`` when it is a constant η, anything for an ECU drag-torque model
+that is off. The estimator fits ``d`` alongside and uses one of the three models (OVERRUN_MODELS,
+:meth:`MassEstimator._choose_overrun`): the two conventions keep all the mass information of the
+overrun rows, the fitted ``d`` costs some of it.
+
 The noise stds start as given (the config's ``noise_std`` through the filter) and are replaced by
 the ones ``noise_source`` reports (the pipeline measures the sensors online,
 :mod:`canmass.core.noise`) at the time of each batch's last row, when a column changes by more
@@ -104,7 +113,7 @@ __all__ = [
 N_INPUTS = 3
 MASS_INDEX = 1
 EXACT_COLUMNS = (0,)
-STATE_VERSION = 2
+STATE_VERSION = 3
 #: Measured noise stds replace the current ones only when a column changes by more than this.
 NOISE_UPDATE_REL = 0.05
 
@@ -150,6 +159,15 @@ LOAD_HISTORY_MIN = 10
 #: The wind model's columns are used once the mass std with them is at most this multiple of the
 #: std without them (classical, the same rows): the heading has varied enough (see _solution).
 WIND_STD_RATIO_MAX = 1.5
+#: Overrun efficiency models (with an overrun column, :func:`canmass.core.regress.overrun_force`):
+#: the losses follow the power flow (1/η, the coefficient 0), a constant efficiency (η, the
+#: coefficient 1/η − η), or the coefficient fitted. A model is kept while the fitted coefficient
+#: is within OVERRUN_Z_KEEP honest sigmas of its value, and chosen within OVERRUN_Z_ENTER. The
+#: efficiency is a property of the car: leaving a model takes strong evidence (3σ excursions
+#: of the fitted coefficient from 0 happened on physics drives with few batches).
+OVERRUN_MODELS = ("1/eta", "eta", "fitted")
+OVERRUN_Z_KEEP = 4.0
+OVERRUN_Z_ENTER = 2.0
 #: Bartlett bandwidth (s) of the batch-score covariance: batches whose mean row times are closer
 #: than this are correlated with weight 1 − Δt/bandwidth (see module doc).
 COV_BANDWIDTH_S = 30.0
@@ -288,22 +306,30 @@ class ScoreStats:
     ) -> np.ndarray | None:
         """Sandwich covariance of ``x`` or ``None`` with too few batches (K ≤ p + 1).
 
-        ``keep``: the covariance of the model with only these input columns (``x`` and
-        ``correction`` zero elsewhere; the result is zero outside their block): the batch
-        summaries of a column subset are sub-blocks of the full ones."""
+        ``keep``: the covariance of the model with only these input columns fitted, the others
+        held at their ``x`` (0: left out; ``correction`` zero there; the result is zero outside
+        the block of ``keep``): the batch summaries of such a model are linear maps of the full
+        ones, ``ξ = T·ξ_sub`` with a held column's ``x_j`` moved into the constant."""
         n_full = self.n
         if keep is None:
             sel = list(range(n_full))
             q, lq, m, ring, grp = self.Q, self.L, self.M, self.ring, self.groups
         else:
             sel = sorted(int(j) for j in keep)
-            cols = [0, *(1 + j for j in sel), *(n_full + 1 + j for j in sel)]
-            q = self.Q[sel][:, cols][:, :, sel][:, :, :, cols]
-            lq = self.L[sel][:, cols][:, :, sel][:, :, :, cols]
+            x_full = np.asarray(x, dtype=float)
+            t = np.zeros((2 * n_full + 1, 2 * len(sel) + 1))
+            t[0, 0] = 1.0
+            t[1 : n_full + 1, 0] = x_full
+            for c, j in enumerate(sel):
+                t[1 + j, 0] = 0.0
+                t[1 + j, 1 + c] = 1.0
+                t[n_full + 1 + j, 1 + len(sel) + c] = 1.0
+            q = np.einsum("iajb,ac,bd->icjd", self.Q[sel][:, :, sel], t, t)
+            lq = np.einsum("iajb,ac,bd->icjd", self.L[sel][:, :, sel], t, t)
             m = self.M[np.ix_(sel, sel)]
-            ring = [w[np.ix_(sel, cols)] for w in self.ring]
-            grp = [w[np.ix_(sel, cols)] for w in self.groups]
-            x = np.asarray(x)[sel]
+            ring = [w[sel] @ t for w in self.ring]
+            grp = [w[sel] @ t for w in self.groups]
+            x = x_full[sel]
             correction = np.asarray(correction)[np.ix_(sel, sel)]
         cov = self._covariance(q, lq, m, ring, grp, x, correction, groups)
         if cov is None or keep is None:
@@ -437,6 +463,8 @@ class MassEstimator:
         noise_std: Sequence[float] | None = None,
         mass_prior_kg: float | None = None,
         rows_hz: float = 10.0,
+        overrun_column: int | None = None,
+        overrun_alt: float = 0.0,
     ) -> None:
         if not mass_min_kg < mass_max_kg:
             raise ValueError(f"mass_min_kg {mass_min_kg} must be below mass_max_kg {mass_max_kg}")
@@ -449,6 +477,20 @@ class MassEstimator:
         #: inputs per row: the model's 3 (eq. 13) and any extra columns (the wind model's 2);
         #: one noise std per column of ``[A B]`` fixes it
         self.n_inputs = len(std) - 1
+        if overrun_column is not None and not N_INPUTS <= overrun_column < self.n_inputs:
+            raise ValueError(
+                f"overrun_column {overrun_column} is not an extra column ({N_INPUTS}.."
+                f"{self.n_inputs - 1})"
+            )
+        #: the column of the overrun force (exact) and its coefficient under a constant
+        #: efficiency, 1/η − η (see OVERRUN_MODELS); None: no such column
+        self.overrun_column = overrun_column
+        self.overrun_alt = float(overrun_alt)
+        extra = () if overrun_column is None else (overrun_column,)
+        self.exact_columns: tuple[int, ...] = (*EXACT_COLUMNS, *extra)
+        self._wind_cols = [j for j in range(N_INPUTS, self.n_inputs) if j != overrun_column]
+        self._overrun = OVERRUN_MODELS[0]  #: a property of the car: kept over load changes
+        self._xo_value = 0.0  #: the overrun column's coefficient in use
         self.noise_std_config: tuple[float, ...] = std
         self.noise_std: tuple[float, ...] = std  #: current (measured online where available)
         #: ``f(t) -> column noise stds or None``, asked at each batch's last row time (the
@@ -496,7 +538,7 @@ class MassEstimator:
         return IncrementalTLS(
             self.n_inputs,
             self.noise_std,
-            EXACT_COLUMNS,
+            self.exact_columns,
             self.settings.forgetting,
             adapt_output=True,
         )
@@ -516,29 +558,62 @@ class MassEstimator:
             return None
         return r.x, r.covariance, r.correction
 
-    def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The same of the model's own ``N_INPUTS`` columns (the same rows), or None."""
+    def _sub_solution(
+        self, keep: list[int], fixed: dict[int, float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(x, classical covariance, C)`` of the columns ``keep`` (sorted; ``fixed`` columns
+        held at their values, the others left out) on the same rows, or None."""
         solver = self.solver
         assert isinstance(solver, IncrementalTLS)
         try:
-            r = solver.sub_result(range(N_INPUTS))
+            r = solver.sub_result(keep, fixed)
         except ValueError:
             return None
         return r.x, r.covariance, r.correction
 
-    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
-        """``(x, classical covariance, noise correction C, keep)`` of the model in use, or None.
+    def _columns(self, wind: bool, overrun: str) -> tuple[list[int], dict[int, float]]:
+        """Fitted columns and held ones (column → value) of a model: the paper's 3, the wind's
+        two with ``wind``, the overrun column as ``overrun`` (one of OVERRUN_MODELS) says."""
+        keep = list(range(N_INPUTS)) + (self._wind_cols if wind else [])
+        fixed: dict[int, float] = {}
+        xo = self.overrun_column
+        if xo is not None and overrun == "fitted":
+            keep.append(xo)
+        elif xo is not None and overrun == "eta":
+            fixed[xo] = self.overrun_alt
+        return sorted(keep), fixed
 
-        With extra columns (the wind model) the full model is used once :meth:`_choose_model`
-        has switched to it; until then (and on a straight road for good) the paper's model
-        answers, its ``x`` padded with zeros and ``keep`` naming its columns."""
-        full = self._full_solution()
-        if self.n_inputs == N_INPUTS:
+    def _model(
+        self, wind: bool, overrun: str
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
+        """``(x, classical covariance, noise correction C, keep)`` of a model (:meth:`_columns`),
+        padded to all columns (a held column at its value), or None; ``keep`` None: all."""
+        keep, fixed = self._columns(wind, overrun)
+        if len(keep) == self.n_inputs:
+            full = self._full_solution()
             return None if full is None else (*full, None)
-        if full is not None and self._wind_used:
-            return (*full, None)
-        base = self._base_solution()
-        return None if base is None else self._padded(base)
+        sub = self._sub_solution(keep, fixed)
+        if sub is None:
+            return None
+        n = self.n_inputs
+        x, cov, corr = np.zeros(n), np.zeros((n, n)), np.zeros((n, n))
+        x[keep] = sub[0]
+        for j, v in fixed.items():
+            x[j] = v
+        cov[np.ix_(keep, keep)] = sub[1]
+        corr[np.ix_(keep, keep)] = sub[2]
+        return x, cov, corr, keep
+
+    def _solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
+        """``(x, classical covariance, noise correction C, keep)`` of the model in use, or None:
+        the wind model's columns once :meth:`_choose_model` has switched to them (until then,
+        and on a straight road for good, the paper's model answers), the overrun column as
+        :meth:`_choose_overrun` decided."""
+        return self._model(self._wind_used, self._overrun)
+
+    def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
+        """The same of the model's own ``N_INPUTS`` columns (the overrun column as in use)."""
+        return self._model(False, self._overrun)
 
     def _choose_model(self) -> None:
         """Switch to the full model (the wind model's columns) once its honest mass variance
@@ -546,16 +621,53 @@ class MassEstimator:
         ``WIND_STD_RATIO_MAX``² times that of the model's own columns fitted to the same rows,
         i.e. once the heading has varied enough to tell the wind from the mass. Made once per
         solver (no flapping between the two); called after each accepted batch."""
-        if self.n_inputs == N_INPUTS or self._wind_used:
+        if not self._wind_cols or self._wind_used:
             return
-        full = self._full_solution()
+        full = self._model(True, self._overrun)
         if full is None:
             return
-        var_f = self._honest_var(*full, None)
+        var_f = self._honest_var(*full)
         base = self._base_solution()
-        var_b = math.inf if base is None else self._honest_var(*self._padded(base))
+        var_b = math.inf if base is None else self._honest_var(*base)
         if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
             self._wind_used = True
+
+    def _choose_overrun(self) -> None:
+        """Pick the overrun efficiency model (OVERRUN_MODELS) from the overrun column's fitted
+        coefficient ``d`` and its honest std: the current model stays while ``d`` is within
+        ``OVERRUN_Z_KEEP`` σ of its value; otherwise the first of 1/η (``d = 0``) and η
+        (``d = 1/η − η``) within ``OVERRUN_Z_ENTER`` σ is taken, else the fitted ``d``. Tested
+        from ``VALID_MIN_BATCHES`` batches on, after each accepted batch.
+
+        Why: the overrun rows carry most of the decelerations, so leaving them out costs mass
+        information, but a car whose overrun force is not ``T·i/(η·r)`` biases the mass by
+        up to 1–2 %. Fitted, the coefficient is known to a few hundredths within minutes, so
+        the two usual conventions are told apart and the chosen one keeps all the information."""
+        xo = self.overrun_column
+        if xo is None or self.updates < VALID_MIN_BATCHES:
+            return
+        sol = self._model(self._wind_used, "fitted")
+        if sol is None:
+            return
+        d = float(sol[0][xo])
+        var = self._honest_var(*sol, False, xo)  # the kernel estimate, as the load test
+        if not (math.isfinite(d) and math.isfinite(var) and var > 0):
+            return
+        sd = math.sqrt(var)
+        z = {"1/eta": d / sd, "eta": (d - self.overrun_alt) / sd}
+        if abs(z.get(self._overrun, math.inf)) <= OVERRUN_Z_KEEP:
+            return
+        self._overrun = next((m for m in z if abs(z[m]) <= OVERRUN_Z_ENTER), "fitted")
+
+    @property
+    def overrun_model(self) -> str | None:
+        """The overrun efficiency model in use (one of OVERRUN_MODELS; None: no such column)."""
+        return None if self.overrun_column is None else self._overrun
+
+    @property
+    def overrun_coefficient(self) -> float:
+        """The overrun column's coefficient in use, ``1/η − k`` (k: the overrun efficiency)."""
+        return self._xo_value
 
     def _honest_var(
         self,
@@ -564,27 +676,15 @@ class MassEstimator:
         corr: np.ndarray,
         keep: list[int] | None,
         groups: bool = True,
+        index: int = MASS_INDEX,
     ) -> float:
-        """The mass variance :meth:`mass_std` reports for one solution (inf if none)."""
-        var = float(cov[MASS_INDEX, MASS_INDEX])
+        """The variance :meth:`mass_std` reports for one solution's ``x[index]`` (inf if none)."""
+        var = float(cov[index, index])
         sandwich = self.stats.covariance(x, corr, groups, keep)
         if sandwich is None:
             return math.inf
-        var = max(var, float(sandwich[MASS_INDEX, MASS_INDEX]))
+        var = max(var, float(sandwich[index, index]))
         return var if var >= 0 and math.isfinite(var) else math.inf
-
-    def _padded(
-        self, base: tuple[np.ndarray, np.ndarray, np.ndarray]
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
-        """:meth:`_base_solution` as :meth:`_solution` gives it: padded, ``keep`` its columns."""
-        x, cov, corr = (self._pad(m) for m in base)
-        return x, cov, corr, list(range(N_INPUTS))
-
-    def _pad(self, m: np.ndarray) -> np.ndarray:
-        """A vector or matrix of the model's own columns, zero-padded to all ``n_inputs``."""
-        out = np.zeros((self.n_inputs,) * m.ndim)
-        out[(slice(0, N_INPUTS),) * m.ndim] = m
-        return out
 
     # -- helpers ------------------------------------------------------------------------------
     def _restart(self) -> None:
@@ -684,9 +784,12 @@ class MassEstimator:
         # the batch's band and excitation use the model's own columns: extra ones (the wind
         # model's) are nearly constant multiples of v within 5 s and would make it degenerate
         base = a[:, :N_INPUTS]
+        bo = b  # the batch's own fits see B with the overrun force as in use
+        if self.overrun_column is not None and self._xo_value:
+            bo = b - self._xo_value * a[:, self.overrun_column]
         try:
             res = outlier_treatment(
-                base, b, self._fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
+                base, bo, self._fit, self.settings.outlier_band_sigma, self.settings.outlier_passes
             )
         except ValueError:
             reason = "batches_degenerate"
@@ -696,7 +799,7 @@ class MassEstimator:
                 reason = "batches_outliers"
             else:
                 ac, bc, tc = a[res.mask], b[res.mask], t[res.mask]
-                e = bc - base[res.mask] @ res.x
+                e = bo[res.mask] - base[res.mask] @ res.x
                 mref = self._mass if self.updates else abs(float(res.x[MASS_INDEX]))
                 if self.updates == 0 and self.mass_prior_kg is not None:
                     mref = self.mass_prior_kg
@@ -888,10 +991,10 @@ class MassEstimator:
         The wind's unknowns are poorly determined until the heading has varied, and that
         solution extrapolated to a new heading would make ordinary batches look like outliers
         or a load change; the test keeps its behaviour without the wind model."""
-        if self.n_inputs == N_INPUTS:
+        if not self._wind_cols:
             return x
         base = self._base_solution()
-        return x if base is None else self._pad(base[0])
+        return x if base is None else base[0]
 
     def _feed_banded(self, a: np.ndarray, b: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
         """Second, running band: drop rows far from the *running* solution, then feed the rest.
@@ -941,7 +1044,10 @@ class MassEstimator:
     def _refresh(self) -> None:
         """Recompute mass, std and status after an accepted batch (state changes live here)."""
         self._choose_model()
+        self._choose_overrun()
         sol = self._solution()
+        if sol is not None and self.overrun_column is not None:
+            self._xo_value = float(sol[0][self.overrun_column])
         if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
             return
@@ -1016,6 +1122,8 @@ class MassEstimator:
             "load_change": self._load_change,
             "valid": self._valid,
             "wind_used": self._wind_used,
+            "overrun": self._overrun,
+            "xo_value": self._xo_value,
             "status": self._status.name,
             "mass_kg": self._mass,
             "mass_std_kg": self._std,
@@ -1033,6 +1141,8 @@ class MassEstimator:
         noise_std: Sequence[float] | None = None,
         mass_prior_kg: float | None = None,
         rows_hz: float = 10.0,
+        overrun_column: int | None = None,
+        overrun_alt: float = 0.0,
     ) -> MassEstimator:
         """Restore :meth:`to_dict` state; ``ValueError`` if it does not fit these settings."""
         obj = cls(
@@ -1042,6 +1152,8 @@ class MassEstimator:
             noise_std=noise_std,
             mass_prior_kg=mass_prior_kg,
             rows_hz=rows_hz,
+            overrun_column=overrun_column,
+            overrun_alt=overrun_alt,
         )
         if not isinstance(d, dict) or d.get("type") != "MassEstimator":
             raise ValueError("not a MassEstimator state")
@@ -1078,6 +1190,10 @@ class MassEstimator:
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
             obj._wind_used = bool(d.get("wind_used", False))
+            obj._overrun = str(d["overrun"])
+            if obj._overrun not in OVERRUN_MODELS:
+                raise ValueError(f"estimator state has an unknown overrun model {obj._overrun!r}")
+            obj._xo_value = float(d["xo_value"])
             obj._status = Status[d["status"]]
             obj._mass = float(d["mass_kg"])
             obj._std = float(d["mass_std_kg"])
@@ -1090,7 +1206,7 @@ class MassEstimator:
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
         s = IncrementalTLS.from_dict(d)
-        if s.forgetting != self.settings.forgetting or s.cols.exact != EXACT_COLUMNS:
+        if s.forgetting != self.settings.forgetting or s.cols.exact != self.exact_columns:
             raise ValueError("solver state does not match the settings")
         return s
 
@@ -1117,13 +1233,15 @@ class RlsMassEstimator(MassEstimator):
             return None
         return x, cov, np.zeros((self.n_inputs, self.n_inputs))
 
-    def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _sub_solution(
+        self, keep: list[int], fixed: dict[int, float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         solver = self.solver
         assert isinstance(solver, RecursiveLS)
-        r = solver.sub_result(range(N_INPUTS))
+        r = solver.sub_result(keep, fixed)
         if r is None:
             return None
-        return r[0], r[1], np.zeros((N_INPUTS, N_INPUTS))
+        return r[0], r[1], np.zeros((len(keep), len(keep)))
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
         s = RecursiveLS.from_dict(d)
@@ -1167,4 +1285,19 @@ def make_estimator(
         noise_std=std,
         mass_prior_kg=cfg.vehicle.mass_prior_kg,
         rows_hz=cfg.rows_hz,
+        **overrun_settings(cfg, len(std) - 1),
     )
+
+
+def overrun_settings(cfg: Config, n_inputs: int) -> dict[str, Any]:
+    """The estimator's overrun-column arguments for ``cfg`` with ``n_inputs`` columns: the
+    column (:func:`canmass.core.regress.overrun_column`) where the config has one and the
+    columns include it (noise stds naming fewer columns: none), and ``1/η − η``."""
+    from canmass.core.regress import overrun_column
+
+    xo = overrun_column(cfg)
+    eta = cfg.vehicle.drivetrain_efficiency
+    return {
+        "overrun_column": xo if xo is not None and xo == n_inputs - 1 else None,
+        "overrun_alt": 1.0 / eta - eta,
+    }

@@ -371,6 +371,8 @@ class Pipeline:
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)
+        from canmass.core.estimator import overrun_settings
+
         from_dict = getattr(est_cls, "from_dict", None)
         if not callable(from_dict):
             raise ValueError(f"{est_cls.__name__} cannot restore a state")
@@ -383,6 +385,7 @@ class Pipeline:
             noise_std=self.noise_std,
             mass_prior_kg=veh.mass_prior_kg,
             rows_hz=self.cfg.rows_hz,
+            **overrun_settings(self.cfg, len(self.noise_std) - 1),
         )
         if heading is not None:
             self._rstate.heading, self._rstate.yaw_offset, self._rstate.offset_sums = heading

@@ -35,6 +35,8 @@ from canmass.config import R_DRY_AIR, WHEEL_ROLES, Config, G, force_torque_role
 #: Channels the regress stage hands to the filter, in this column order.
 CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr", "wx", "wy")
 CH = {name: i for i, name in enumerate(CHANNELS)}
+#: Columns of A of the paper's model (eq. 13); extra channels follow (:func:`extra_channels`).
+N_MODEL_COLUMNS = 3
 
 #: Below this speed (raw, m/s) the car stands: the yaw rate's offset is learnt, no heading change.
 YAW_STILL_MPS = 0.3
@@ -177,9 +179,35 @@ def wind_on(cfg: Config) -> bool:
     return cfg.estimator.wind_model and cfg.has("yaw_rate")
 
 
+def overrun_on(cfg: Config) -> bool:
+    """Whether the overrun channel is used (``learn_overrun``; not when the gate drops overrun)."""
+    return cfg.estimator.learn_overrun and not cfg.gate.exclude_overrun
+
+
+def extra_channels(cfg: Config) -> tuple[str, ...]:
+    """The channels after the wheel speeds, each one more column of A (:func:`finish_rows`):
+    the wind's two (:func:`wind_on`), then ``xo``, the overrun force (:func:`overrun_force`)."""
+    return (("wx", "wy") if wind_on(cfg) else ()) + (("xo",) if overrun_on(cfg) else ())
+
+
 def n_channels(cfg: Config) -> int:
-    """Channels the regress stage produces for ``cfg`` (the wind's two only when used)."""
-    return len(CHANNELS) if wind_on(cfg) else CH["wx"]
+    """Channels the regress stage produces for ``cfg`` (the extra ones only when used)."""
+    return CH["wx"] + len(extra_channels(cfg))
+
+
+def overrun_column(cfg: Config) -> int | None:
+    """The column of A holding the overrun force (its last), or None when it is not used."""
+    return N_MODEL_COLUMNS + len(extra_channels(cfg)) - 1 if overrun_on(cfg) else None
+
+
+def overrun_force(unit_force: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """The overrun column (beyond the paper): the tractive force at unit efficiency where the
+    power flows from the wheels (``flow`` < 0, :func:`power_flow_torque`), 0 elsewhere.
+
+    B carries the overrun force as ``F·(1/η)``; a car whose overrun force is ``F·k`` instead
+    (a constant efficiency, k = η, or an ECU drag-torque model that is off) has
+    ``B = A·X + (1/η − k)·xo``, so the column's coefficient tells k (see the estimator)."""
+    return np.where(flow < 0.0, unit_force, 0.0)
 
 
 def integrate_heading(
@@ -271,6 +299,7 @@ class Regressor:
         )
         self.wind = wind_on(cfg)
         self.width = n_channels(cfg)
+        self.xo_ch = self.width - 1 if overrun_on(cfg) else None
         self.track = veh.track_width_m
         s_yaw = max(cfg.noise("yaw_rate"), 1e-6)
         s_wheel_yaw = cfg.noise("wheel_speed_fl") / self.track  # std of the axles' mean
@@ -317,6 +346,9 @@ class Regressor:
             roles[self.flow_role], state.flow, self.rate_hz, self.flow_tau, FLOW_LAG_S
         )
         force = self.tractive_force(roles, v, gear_idx, flow)
+        if self.xo_ch is not None:
+            unit = self.tractive_force(roles, v, gear_idx, flow, eta=1.0)
+            out[:, self.xo_ch] = overrun_force(unit, flow)
         if self.exclude_overrun:
             ev |= (flow < 0.0) * np.uint16(EV_OVERRUN)
         if self.model == "engine_power":
@@ -361,22 +393,23 @@ class Regressor:
         v: np.ndarray,
         gear_idx: np.ndarray | None,
         flow: np.ndarray | None = None,
+        eta: float | None = None,
     ) -> np.ndarray:
         """Eq. 11's F from the force model's roles (``gear_idx`` from :meth:`gear_index`, used
-        by the clutch-torque model; ``flow`` the power-flow torque, :func:`power_flow_torque`)."""
+        by the clutch-torque model; ``flow`` the power-flow torque, :func:`power_flow_torque`;
+        ``eta`` instead of the vehicle's efficiency, 1: the force without losses)."""
+        eff = self.eta if eta is None else eta
         if self.model == "clutch_torque":
             assert gear_idx is not None
             ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
             return tractive_force_clutch(
-                roles["clutch_torque"], ratio, self.final, self.eta, self.radius, flow
+                roles["clutch_torque"], ratio, self.final, eff, self.radius, flow
             )
         if self.model == "engine_power":
             return tractive_force_engine_power(
-                roles["engine_torque"], roles["engine_speed"], v, self.eta, self.v_floor, flow
+                roles["engine_torque"], roles["engine_speed"], v, eff, self.v_floor, flow
             )
-        return tractive_force_motor(
-            roles["motor_torque"], self.motor_ratio, self.eta, self.radius, flow
-        )
+        return tractive_force_motor(roles["motor_torque"], self.motor_ratio, eff, self.radius, flow)
 
     def heading(
         self,
@@ -456,11 +489,11 @@ class Regressor:
 
 
 def finish_rows(filtered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Filtered channels → (A (n, 3), B (n,)) of eq. (13), the grade from eq. (14); A gets the
-    wind's two columns (n, 5) when the channels carry them."""
+    """Filtered channels → (A (n, 3), B (n,)) of eq. (13), the grade from eq. (14); A gets one
+    more column per extra channel the channels carry (:func:`extra_channels`)."""
     acc = filtered[:, CH["acc"]]
     sin_a = sin_grade(acc, filtered[:, CH["dvdt"]])
     a = regression_inputs(sin_a, acc, filtered[:, CH["drag"]])
-    if filtered.shape[1] > CH["wy"]:
-        a = np.column_stack([a, filtered[:, CH["wx"]], filtered[:, CH["wy"]]])
+    if filtered.shape[1] > CH["wx"]:
+        a = np.column_stack([a, filtered[:, CH["wx"] :]])
     return a, filtered[:, CH["B"]].copy()

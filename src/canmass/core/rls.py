@@ -7,7 +7,7 @@ same rows. The interface mirrors :class:`canmass.core.tls.IncrementalTLS`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -106,14 +106,20 @@ class RecursiveLS:
         """Current ``x`` (copy) or ``None`` before the inputs are informative."""
         return None if self.P is None else self.x.copy()
 
-    def sub_result(self, keep: Sequence[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    def sub_result(
+        self, keep: Sequence[int], fixed: Mapping[int, float] | None = None
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """``(x, covariance)`` of the LS fit of the same rows with only the input columns
-        ``keep`` (sorted), or None: from the Gram matrix ``G = P⁻¹`` and ``Aᵀb = G·x``; its
-        residual sum of squares is ``SSE + dᵀG·d``, ``d`` the full minus the padded sub ``x``."""
+        ``keep`` (sorted) and the columns of ``fixed`` at the given values (``B − Σ x_j·A_j``
+        the output), or None: from the Gram matrix ``G = P⁻¹`` and ``Aᵀb = G·x``; its residual
+        sum of squares is ``SSE + dᵀG·d``, ``d`` the full minus the padded sub ``x``."""
         keep = sorted(int(j) for j in keep)
         dof = self.weight - len(keep)
         if dof <= 0:
             return None
+        f = np.zeros(self.n_inputs)
+        for j, v in (fixed or {}).items():
+            f[int(j)] = float(v)
         try:
             if self.P is None:  # not initialised (the full inputs are not informative yet)
                 gram, cross = self.gram, self.cross
@@ -122,13 +128,15 @@ class RecursiveLS:
                 g_ss = gram[np.ix_(keep, keep)]
                 if np.linalg.cond(g_ss) > INIT_COND_MAX:
                     return None
-                sub = np.linalg.solve(g_ss, cross[keep])
-                sse = max(0.0, float(self.bb - cross[keep] @ sub))
+                rhs = cross[keep] - gram[keep] @ f
+                sub = np.linalg.solve(g_ss, rhs)
+                bb = self.bb - 2.0 * float(cross @ f) + float(f @ gram @ f)
+                sse = max(0.0, float(bb - rhs @ sub))
             else:
                 gram = np.linalg.inv(self.P)
                 g_ss = gram[np.ix_(keep, keep)]
-                sub = np.linalg.solve(g_ss, (gram @ self.x)[keep])
-                d = self.x.copy()
+                sub = np.linalg.solve(g_ss, (gram @ (self.x - f))[keep])
+                d = self.x - f
                 d[keep] -= sub
                 sse = max(0.0, self.sse + float(d @ gram @ d))
             g_inv = np.linalg.inv(g_ss)

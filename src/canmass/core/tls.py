@@ -16,7 +16,7 @@ incremental solution equals the batch one to rounding for any split of the rows.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -432,7 +432,7 @@ class IncrementalTLS:
         self._cache: TlsSolution | None = None
         self._cache_err: str | None = None
         self._x: np.ndarray | None = None
-        self._sub_cache: dict[tuple[int, ...], TlsSolution | str] = {}
+        self._sub_cache: dict[tuple[tuple, tuple], TlsSolution | str] = {}
 
     @property
     def exact_columns(self) -> tuple[int, ...]:
@@ -511,31 +511,44 @@ class IncrementalTLS:
                 return None
         return self._x.copy()
 
-    def _sub_problem(self, keep: Sequence[int]) -> tuple[np.ndarray, TlsColumns]:
-        """Factor and columns of the same rows with only the input columns ``keep`` (sorted).
-        The factor of a column subset is one QR of those columns of ``R`` (``R[:, S]ᵀR[:, S]``
-        is their Gram matrix), so no row is needed again."""
+    def _sub_problem(
+        self, keep: Sequence[int], fixed: tuple[tuple[int, float], ...] = ()
+    ) -> tuple[np.ndarray, TlsColumns]:
+        """Factor and columns of the same rows with only the input columns ``keep`` (sorted)
+        and, for each ``(j, x_j)`` of ``fixed``, ``x_j·A[:, j]`` moved into the output. The
+        factor of a column subset is one QR of those columns of ``R`` (``R[:, S]ᵀR[:, S]`` is
+        their Gram matrix), and a column of ``Z_s·T`` is ``R·T``'s, so no row is needed again."""
         std = self.cols.noise_std
         sub_std = None if std is None else [*(std[j] for j in keep), std[self.n_inputs]]
         sub_exact = [i for i, j in enumerate(keep) if j in self.cols.exact]
         cols = TlsColumns.make(len(keep), sub_std, sub_exact)
         where = {int(j): c for c, j in enumerate(self.cols.perm)}  # column → place in R
         pos = [where[keep[int(i)]] for i in cols.perm[: len(keep)]]
-        return _qr_r(self.R[:, [*pos, where[self.n_inputs]]], len(keep) + 1), cols
+        out = self.R[:, where[self.n_inputs]].copy()
+        scale = self.cols.scale
+        for j, xj in fixed:  # z_B' = z_B − x_j·(s_j/s_B)·z_j
+            out -= xj * (scale[j] / scale[self.n_inputs]) * self.R[:, where[j]]
+        return _qr_r(np.column_stack([self.R[:, pos], out]), len(keep) + 1), cols
 
-    def sub_result(self, keep: Sequence[int]) -> TlsSolution:
+    def sub_result(
+        self, keep: Sequence[int], fixed: Mapping[int, float] | None = None
+    ) -> TlsSolution:
         """:meth:`result` of the model with only the input columns ``keep`` (its ``x`` and
-        covariance in the order of ``sorted(keep)``); raises ``ValueError`` while not solvable.
-        Cached until the next update or rescale, like :meth:`result`."""
+        covariance in the order of ``sorted(keep)``) and the columns of ``fixed`` (not in
+        ``keep``) at the given values, i.e. ``B − Σ x_j·A[:, j]`` as the output; raises
+        ``ValueError`` while not solvable. Cached until the next update or rescale."""
         key = tuple(sorted(int(j) for j in keep))
-        hit = self._sub_cache.get(key)
+        fix = tuple(sorted((int(j), float(v)) for j, v in (fixed or {}).items()))
+        if set(key) & {j for j, _ in fix}:
+            raise ValueError("a fixed column cannot also be fitted")
+        hit = self._sub_cache.get((key, fix))
         if hit is None:
             try:
-                r, cols = self._sub_problem(key)
+                r, cols = self._sub_problem(key, fix)
                 hit = solve_from_r(r, cols, self.weight, self.adapt_output)
             except ValueError as e:
                 hit = str(e)
-            self._sub_cache[key] = hit
+            self._sub_cache[(key, fix)] = hit
         if isinstance(hit, str):
             raise ValueError(hit)
         return hit

@@ -1,0 +1,145 @@
+"""The overrun column and the estimator's overrun efficiency models (1/η, η, fitted)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from canmass.config import EstimatorSettings, load_config
+from canmass.core.estimator import OVERRUN_MODELS, MassEstimator, ScoreStats
+from canmass.core.regress import Regressor, RegressState, overrun_column, overrun_force
+from canmass.core.rls import RecursiveLS
+from canmass.core.tls import IncrementalTLS, tls_solve
+from estimator_synth import drive, filtered_noise_std
+
+ETA = 0.93
+ALT = 1.0 / ETA - ETA  #: the overrun column's coefficient under a constant efficiency
+
+
+def _rows_with_overrun(seed: int, d: float, duration_s: float = 600.0):
+    """Synthetic rows plus an overrun column: the negative part of the drive's force, the
+    output carrying ``d`` times it (``d = 1/η − k``, k the car's overrun efficiency)."""
+    rows = drive(seed, duration_s=duration_s)
+    xo = np.minimum(rows.B, 0.0)
+    return rows.t, np.column_stack([rows.A, xo]), rows.B + d * xo
+
+
+def _estimator() -> MassEstimator:
+    std = filtered_noise_std()
+    return MassEstimator(
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        mass_prior_kg=2100.0,
+        noise_std=(*std[:3], 0.0, std[3]),
+        overrun_column=3,
+        overrun_alt=ALT,
+    )
+
+
+def test_sub_result_with_a_held_column_equals_the_batch_fit() -> None:
+    """A column held at x_j is the batch fit of ``B − x_j·A_j`` on the other columns (TLS and
+    LS), from the factor alone."""
+    _t, a, b = _rows_with_overrun(1, ALT, 300.0)
+    std = (*filtered_noise_std()[:3], 0.0, filtered_noise_std()[3])
+    inc = IncrementalTLS(4, std, (0, 3), adapt_output=True)
+    inc.update(a[:500], b[:500])
+    inc.update(a[500:], b[500:])
+    ref = tls_solve(a[:, :3], b - ALT * a[:, 3], (*std[:3], std[4]), (0,), adapt_output=True)
+    got = inc.sub_result(range(3), {3: ALT})
+    np.testing.assert_allclose(got.x, ref.x, rtol=1e-9)
+    np.testing.assert_allclose(got.covariance, ref.covariance, rtol=1e-7)
+    with pytest.raises(ValueError, match="fixed column"):
+        inc.sub_result(range(4), {3: ALT})
+    rls = RecursiveLS(4)
+    rls.update(a[:500], b[:500])
+    rls.update(a[500:], b[500:])
+    ols = np.linalg.lstsq(a[:, :3], b - ALT * a[:, 3], rcond=None)[0]
+    np.testing.assert_allclose(rls.sub_result(range(3), {3: ALT})[0], ols, rtol=1e-6)
+
+
+def test_score_covariance_with_a_held_column() -> None:
+    """The sandwich of a model with a held column equals the one computed from rows whose
+    output has that column's share taken out."""
+    t, a, b = _rows_with_overrun(2, ALT, 300.0)
+    full, sub = ScoreStats(4), ScoreStats(3)
+    for i in range(0, len(t) - 50, 50):
+        sl = slice(i, i + 50)
+        full.add(a[sl], b[sl], t[sl])
+        sub.add(a[sl, :3], b[sl] - ALT * a[sl, 3], t[sl])
+    x3 = np.linalg.lstsq(a[:, :3], b - ALT * a[:, 3], rcond=None)[0]
+    corr3 = np.diag([0.0, 5.0, 0.0])
+    ref = sub.covariance(x3, corr3)
+    got = full.covariance(np.r_[x3, ALT], np.pad(corr3, ((0, 1), (0, 1))), keep=[0, 1, 2])
+    assert ref is not None and got is not None
+    np.testing.assert_allclose(got[:3, :3], ref, rtol=1e-9)
+    assert np.all(got[3] == 0.0)
+
+
+@pytest.mark.parametrize(
+    ("d", "model"), [(0.0, "1/eta"), (ALT, "eta"), (-0.12, "fitted")], ids=OVERRUN_MODELS
+)
+def test_the_estimator_tells_the_overrun_efficiency(d, model) -> None:
+    """Losses by the power flow (d = 0), a constant efficiency (d = 1/η − η), neither (a
+    drag-torque model 12 % off): the estimator picks the model and the mass is right; ignoring
+    the column (the paper's model) the last two are biased."""
+    t, a, b = _rows_with_overrun(3, d)
+    est = _estimator()
+    for i in range(0, len(t), 50):
+        est.update(t[i : i + 50], a[i : i + 50], b[i : i + 50])
+    e = est.estimate(t[-1])
+    assert est.overrun_model == model
+    assert abs(e.mass_kg - 2000.0) <= 2.0 * e.mass_std_kg, (e.mass_kg, e.mass_std_kg)
+    expect = {"1/eta": 0.0, "eta": ALT}.get(model, d)
+    assert est.overrun_coefficient == pytest.approx(expect, abs=0.03)
+    plain = MassEstimator(
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        mass_prior_kg=2100.0,
+        noise_std=filtered_noise_std(),
+    )
+    for i in range(0, len(t), 50):
+        plain.update(t[i : i + 50], a[i : i + 50, :3], b[i : i + 50])
+    p = plain.estimate(t[-1])
+    if d:
+        assert abs(p.mass_kg - 2000.0) > 2.0 * p.mass_std_kg, (p.mass_kg, p.mass_std_kg)
+    # the state keeps the choice
+    back = MassEstimator.from_dict(
+        est.to_dict(),
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        mass_prior_kg=2100.0,
+        noise_std=est.noise_std_config,
+        overrun_column=3,
+        overrun_alt=ALT,
+    )
+    assert back.overrun_model == model and back.estimate(t[-1]).mass_kg == e.mass_kg
+
+
+def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_back() -> None:
+    """Regress: the overrun channel is T·i·i_f/r (no η) on ticks whose power-flow torque is
+    below 0 and 0 elsewhere; B keeps its 1/η there."""
+    cfg = load_config(None)
+    reg = Regressor(cfg)
+    n = 300
+    torque = np.r_[np.full(150, 80.0), np.full(150, -40.0)]
+    roles = {
+        "vehicle_speed": np.full(n, 20.0),
+        "acceleration": np.zeros(n),
+        "clutch_torque": torque,
+        "gear": np.full(n, 3.0),
+        "yaw_rate": np.zeros(n),
+        **{r: np.full(n, 20.0) for r in ("wheel_speed_fl", "wheel_speed_fr")},
+        **{r: np.full(n, 20.0) for r in ("wheel_speed_rl", "wheel_speed_rr")},
+    }
+    ch, _ = reg.run(RegressState(), roles, np.zeros(n, dtype=bool))
+    xo = ch[:, reg.xo_ch]
+    veh = cfg.vehicle
+    unit = torque * veh.gear_ratios[2] * veh.final_drive_ratio / veh.wheel_radius_m
+    assert reg.xo_ch == ch.shape[1] - 1 and overrun_column(cfg) == 5
+    assert np.all(xo[:150] == 0.0)
+    np.testing.assert_allclose(xo[200:], unit[200:])  # after the power flow's smoothing
+    np.testing.assert_allclose(ch[200:, 3], unit[200:] / ETA)  # B: 1/η on overrun, m_rot·0
+    np.testing.assert_array_equal(overrun_force(unit, np.sign(torque)), np.minimum(unit, 0.0))
