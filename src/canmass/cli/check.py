@@ -491,7 +491,8 @@ OVERRUN_WORDS = {
 def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
     if o.model is not None:
         k = 1.0 / cfg.vehicle.drivetrain_efficiency - o.coefficient
-        print(f"overrun force: {OVERRUN_WORDS.get(o.model, o.model)} (k = {k:.3f} on T·i/r)")
+        words = OVERRUN_WORDS.get(o.model, o.model)
+        print(f"overrun force: {words} (k = {k:.3f} times the force without losses)")
     print(
         f"overrun rows ({o.overrun_rows}): mass {o.with_kg:.0f} ± "
         f"{o.with_std_kg:.0f} kg with them, {o.without_kg:.0f} ± {o.without_std_kg:.0f} kg "
