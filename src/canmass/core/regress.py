@@ -104,40 +104,25 @@ def power_flow_torque(
 
 
 def tractive_force_clutch(
-    torque: np.ndarray,
-    gear_ratio: np.ndarray,
-    final_drive: float,
-    eta: float,
-    radius: float,
-    flow: np.ndarray | None = None,
+    torque: np.ndarray, gear_ratio: np.ndarray, final_drive: float, eta: float, radius: float
 ) -> np.ndarray:
-    """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn.
-    ``flow``: the torque whose sign picks η or 1/η (:func:`power_flow_torque`; None: ``torque``)."""
-    eff = drivetrain_efficiency(torque if flow is None else flow, eta)
-    return torque * gear_ratio * final_drive * eff / radius
+    """Tractive force from clutch torque (IV-A, eq. 11's F): F = T·i_gear·i_final·η / r_dyn
+    (1/η where the torque is negative; the chain takes the sign from :func:`power_flow_torque`
+    instead, on the force at η = 1)."""
+    return torque * gear_ratio * final_drive * drivetrain_efficiency(torque, eta) / radius
 
 
 def tractive_force_engine_power(
-    torque: np.ndarray,
-    omega: np.ndarray,
-    v: np.ndarray,
-    eta: float,
-    v_floor: float,
-    flow: np.ndarray | None = None,
+    torque: np.ndarray, omega: np.ndarray, v: np.ndarray, eta: float, v_floor: float
 ) -> np.ndarray:
-    """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``.
-    ``flow``: the torque whose sign picks η or 1/η (ω > 0; None: the power's sign)."""
+    """Tractive force from engine power (eq. 11's F): F = η·T·ω / v, v clamped to ``v_floor``."""
     power = torque * omega
-    eff = drivetrain_efficiency(power if flow is None else flow, eta)
-    return eff * power / np.maximum(np.abs(v), v_floor)
+    return drivetrain_efficiency(power, eta) * power / np.maximum(np.abs(v), v_floor)
 
 
-def tractive_force_motor(
-    torque: np.ndarray, ratio: float, eta: float, radius: float, flow: np.ndarray | None = None
-) -> np.ndarray:
-    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn (1/η recuperating).
-    ``flow``: the torque whose sign picks η or 1/η (None: ``torque``)."""
-    return torque * ratio * drivetrain_efficiency(torque if flow is None else flow, eta) / radius
+def tractive_force_motor(torque: np.ndarray, ratio: float, eta: float, radius: float) -> np.ndarray:
+    """Tractive force from EV motor torque (eq. 11's F): F = T·i·η / r_dyn (1/η recuperating)."""
+    return torque * ratio * drivetrain_efficiency(torque, eta) / radius
 
 
 def rotating_mass(inertia_kgm2: np.ndarray | float, radius: float) -> np.ndarray | float:
@@ -345,9 +330,11 @@ class Regressor:
         flow, state.flow = power_flow_torque(
             roles[self.flow_role], state.flow, self.rate_hz, self.flow_tau, FLOW_LAG_S
         )
-        force = self.tractive_force(roles, v, gear_idx, flow)
+        # the force without losses once; the losses by the power flow on top (every force
+        # model is that force times the efficiency)
+        unit = self.tractive_force(roles, v, gear_idx, eta=1.0)
+        force = unit * drivetrain_efficiency(flow, self.eta)
         if self.xo_ch is not None:
-            unit = self.tractive_force(roles, v, gear_idx, flow, eta=1.0)
             out[:, self.xo_ch] = overrun_force(unit, flow)
         if self.exclude_overrun:
             ev |= (flow < 0.0) * np.uint16(EV_OVERRUN)
@@ -392,24 +379,22 @@ class Regressor:
         roles: dict[str, np.ndarray],
         v: np.ndarray,
         gear_idx: np.ndarray | None,
-        flow: np.ndarray | None = None,
         eta: float | None = None,
     ) -> np.ndarray:
         """Eq. 11's F from the force model's roles (``gear_idx`` from :meth:`gear_index`, used
-        by the clutch-torque model; ``flow`` the power-flow torque, :func:`power_flow_torque`;
-        ``eta`` instead of the vehicle's efficiency, 1: the force without losses)."""
+        by the clutch-torque model; ``eta`` instead of the vehicle's efficiency, 1: the force
+        without losses; otherwise the losses by the sign of each sample)."""
         eff = self.eta if eta is None else eta
         if self.model == "clutch_torque":
             assert gear_idx is not None
             ratio = self.ratios[np.minimum(gear_idx, len(self.ratios) - 1)]
-            return tractive_force_clutch(
-                roles["clutch_torque"], ratio, self.final, eff, self.radius, flow
-            )
+            torque = roles["clutch_torque"]
+            return tractive_force_clutch(torque, ratio, self.final, eff, self.radius)
         if self.model == "engine_power":
             return tractive_force_engine_power(
-                roles["engine_torque"], roles["engine_speed"], v, eff, self.v_floor, flow
+                roles["engine_torque"], roles["engine_speed"], v, eff, self.v_floor
             )
-        return tractive_force_motor(roles["motor_torque"], self.motor_ratio, eff, self.radius, flow)
+        return tractive_force_motor(roles["motor_torque"], self.motor_ratio, eff, self.radius)
 
     def heading(
         self,
