@@ -14,6 +14,7 @@ from estimator_synth import drive, filtered_noise_std
 
 ETA = 0.93
 ALT = 1.0 / ETA - ETA  #: the overrun column's coefficient under a constant efficiency
+LIMITS = {"mass_min_kg": 1000.0, "mass_max_kg": 4000.0, "mass_prior_kg": 2100.0}
 
 
 def _rows_with_overrun(seed: int, d: float, duration_s: float = 600.0):
@@ -28,9 +29,7 @@ def _estimator() -> MassEstimator:
     std = filtered_noise_std()
     return MassEstimator(
         EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        mass_prior_kg=2100.0,
+        **LIMITS,
         noise_std=(*std[:3], 0.0, std[3]),
         overrun_column=3,
         overrun_alt=ALT,
@@ -92,13 +91,7 @@ def test_the_estimator_tells_the_overrun_efficiency(d, model) -> None:
     assert abs(e.mass_kg - 2000.0) <= 2.0 * e.mass_std_kg, (e.mass_kg, e.mass_std_kg)
     expect = {"1/eta": 0.0, "eta": ALT}.get(model, d)
     assert est.overrun_coefficient == pytest.approx(expect, abs=0.03)
-    plain = MassEstimator(
-        EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        mass_prior_kg=2100.0,
-        noise_std=filtered_noise_std(),
-    )
+    plain = MassEstimator(EstimatorSettings(), **LIMITS, noise_std=filtered_noise_std())
     for i in range(0, len(t), 50):
         plain.update(t[i : i + 50], a[i : i + 50, :3], b[i : i + 50])
     p = plain.estimate(t[-1])
@@ -108,9 +101,7 @@ def test_the_estimator_tells_the_overrun_efficiency(d, model) -> None:
     back = MassEstimator.from_dict(
         est.to_dict(),
         EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        mass_prior_kg=2100.0,
+        **LIMITS,
         noise_std=est.noise_std_config,
         overrun_column=3,
         overrun_alt=ALT,

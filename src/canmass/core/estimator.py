@@ -162,9 +162,10 @@ WIND_STD_RATIO_MAX = 1.5
 #: Overrun efficiency models (with an overrun column, :func:`canmass.core.regress.overrun_force`):
 #: the losses follow the power flow (1/η, the coefficient 0), a constant efficiency (η, the
 #: coefficient 1/η − η), or the coefficient fitted. A model is kept while the fitted coefficient
-#: is within OVERRUN_Z_KEEP kernel-sandwich sigmas of its value, chosen within OVERRUN_Z_ENTER. The
-#: efficiency is a property of the car: leaving a model takes strong evidence (3σ excursions
-#: of the fitted coefficient from 0 happened on physics drives with few batches).
+#: is within OVERRUN_Z_KEEP kernel-sandwich sigmas of its value, and chosen within
+#: OVERRUN_Z_ENTER. The efficiency is a property of the car: leaving a model takes strong
+#: evidence (3σ excursions of the fitted coefficient from 0 happened on physics drives with few
+#: batches).
 OVERRUN_MODELS = ("1/eta", "eta", "fitted")
 OVERRUN_Z_KEEP = 4.0
 OVERRUN_Z_ENTER = 2.0
@@ -634,8 +635,8 @@ class MassEstimator:
 
     def _choose_overrun(self) -> None:
         """Pick the overrun efficiency model (OVERRUN_MODELS) from the overrun column's fitted
-        coefficient ``d`` and its kernel-sandwich std: the current model stays while ``d`` is within
-        ``OVERRUN_Z_KEEP`` σ of its value; otherwise the first of 1/η (``d = 0``) and η
+        coefficient ``d`` and its kernel-sandwich std: the current model stays while ``d`` is
+        within ``OVERRUN_Z_KEEP`` σ of its value; otherwise the first of 1/η (``d = 0``) and η
         (``d = 1/η − η``) within ``OVERRUN_Z_ENTER`` σ is taken, else the fitted ``d``. Tested
         from ``VALID_MIN_BATCHES`` batches on, after each accepted batch.
 
@@ -650,7 +651,7 @@ class MassEstimator:
         if sol is None:
             return
         d = float(sol[0][xo])
-        var = self._honest_var(*sol, False, xo)  # the kernel estimate, as the load test
+        var = self._honest_var(*sol, groups=False, index=xo)  # the kernel one, as the load test
         if not (math.isfinite(d) and math.isfinite(var) and var > 0):
             return
         sd = math.sqrt(var)
