@@ -325,8 +325,8 @@ class ScoreStats:
                 t[1 + j, 0] = 0.0
                 t[1 + j, 1 + c] = 1.0
                 t[n_full + 1 + j, 1 + len(sel) + c] = 1.0
-            q = np.einsum("iajb,ac,bd->icjd", self.Q[sel][:, :, sel], t, t)
-            lq = np.einsum("iajb,ac,bd->icjd", self.L[sel][:, :, sel], t, t)
+            q = _map_pairs(self.Q[sel][:, :, sel], t)
+            lq = _map_pairs(self.L[sel][:, :, sel], t)
             m = self.M[np.ix_(sel, sel)]
             ring = [w[sel] @ t for w in self.ring]
             grp = [w[sel] @ t for w in self.groups]
@@ -426,6 +426,15 @@ class ScoreStats:
         obj.group_size = int(d["group_size"])
         obj.last_t = None if d["last_t"] is None else float(d["last_t"])
         return obj
+
+
+def _map_pairs(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``Σ_ab q[i,a,j,b]·t[a,c]·t[b,d]``: products of batch summaries ``W ⊗ W`` mapped by
+    ``ξ = T·ξ_sub`` (two tensordots; one three-operand einsum loops over every index at once
+    and cost ~30× more on the hot path)."""
+    x = np.tensordot(q, t, axes=([1], [0]))  # (i, j, b, c)
+    x = np.tensordot(x, t, axes=([2], [0]))  # (i, j, c, d)
+    return x.transpose(0, 2, 1, 3)
 
 
 # --------------------------------------------------------------------------------------------
