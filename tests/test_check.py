@@ -321,3 +321,16 @@ def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_powe
     else:
         assert z_of(out) > 1.0, out
         assert "consider estimator.learn_overrun: true, or gate.exclude_overrun: true" in out
+
+
+def test_check_says_when_the_overrun_model_is_not_settled(capsys) -> None:
+    """With weight on the other convention, check says that the mass averages it in."""
+    from canmass.cli.check import OverrunCheck, _print_overrun
+
+    cfg = load_config(None)
+    for weight, shown in ((0.37, True), (0.004, False)):
+        _print_overrun(OverrunCheck(2000.0, 20.0, 2010.0, 25.0, 40, "1/eta", 0.0, weight), cfg)
+        out = capsys.readouterr().out
+        line = "not settled yet: the mass averages in F = T·i·η/r, a constant efficiency"
+        assert (f"{line} with weight 0.37" in out) is shown, out
+        assert "overrun force: F = T·i/(η·r)" in out

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from canmass.config import EstimatorSettings, load_config
-from canmass.core.estimator import OVERRUN_MODELS, MassEstimator, ScoreStats
+from canmass.core.estimator import (
+    MASS_INDEX,
+    OVERRUN_MODELS,
+    MassEstimator,
+    ScoreStats,
+    overrun_weight,
+)
 from canmass.core.regress import Regressor, RegressState, overrun_column, overrun_force
 from canmass.core.rls import RecursiveLS
 from canmass.core.tls import IncrementalTLS, tls_solve
@@ -107,6 +113,37 @@ def test_the_estimator_tells_the_overrun_efficiency(d, model) -> None:
         overrun_alt=ALT,
     )
     assert back.overrun_model == model and back.estimate(t[-1]).mass_kg == e.mass_kg
+
+
+def test_overrun_weight_is_the_likelihood_ratio() -> None:
+    """Equal evidence: half; the other convention 3σ off and this one on it: 1.1 %."""
+    assert overrun_weight(1.0, -1.0) == pytest.approx(0.5)
+    assert overrun_weight(0.0, 3.0) == pytest.approx(1.0 / (1.0 + np.exp(4.5)))
+    assert overrun_weight(3.0, 0.0) == pytest.approx(1.0 / (1.0 + np.exp(-4.5)))
+    assert overrun_weight(0.0, 60.0) == 0.0
+
+
+def test_an_ambiguous_overrun_efficiency_is_averaged() -> None:
+    """A constant-efficiency car after 3 minutes: the estimator still uses 1/η (leaving it
+    takes 4σ), whose mass alone misses the truth by more than 2σ. The reported mass is the
+    mixture of both conventions by their evidence, and its ±2σ holds the truth."""
+    t, a, b = _rows_with_overrun(3, ALT, 180.0)
+    est = _estimator()
+    for i in range(0, len(t), 50):
+        est.update(t[i : i + 50], a[i : i + 50], b[i : i + 50])
+    e = est.estimate(t[-1])
+    assert est.overrun_model == "1/eta"
+    w = est.overrun_weight
+    assert 0.5 < w < 0.95
+    own = est._model(False, "1/eta")
+    other = est._model(False, "eta")
+    assert own is not None and other is not None
+    m_own, m_other = own[0][MASS_INDEX], other[0][MASS_INDEX]
+    sd_own = np.sqrt(est._honest_var(*own))
+    assert abs(m_own - 2000.0) > 2.0 * sd_own, (m_own, sd_own)
+    assert e.mass_kg == pytest.approx((1.0 - w) * m_own + w * m_other, rel=1e-12)
+    assert e.mass_std_kg > sd_own
+    assert abs(e.mass_kg - 2000.0) <= 2.0 * e.mass_std_kg, (e.mass_kg, e.mass_std_kg)
 
 
 def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_back() -> None:

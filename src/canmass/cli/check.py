@@ -447,6 +447,7 @@ class OverrunCheck:
     overrun_rows: int  #: rows the gate left out as overrun in the second replay
     model: str | None = None  #: the overrun efficiency model the first replay ended with
     coefficient: float = 0.0  #: its overrun column's coefficient (1/η − k)
+    weight: float = 0.0  #: the weight the reported mass gives the other convention
 
     @property
     def z(self) -> float:
@@ -477,9 +478,14 @@ def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
     est = pipes[0].estimator
     model = getattr(est, "overrun_model", None)
     coef = float(getattr(est, "overrun_coefficient", 0.0))
-    return OverrunCheck(a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded, model, coef)
+    weight = float(getattr(est, "overrun_weight", 0.0))
+    return OverrunCheck(
+        a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded, model, coef, weight
+    )
 
 
+#: The other convention's weight from which ``canmass check`` mentions it.
+OVERRUN_WEIGHT_SHOWN = 0.01
 #: How ``canmass check`` names the overrun efficiency models of the estimator.
 OVERRUN_WORDS = {
     "1/eta": "F = T·i/(η·r), the losses by the power flow",
@@ -493,6 +499,12 @@ def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
         k = 1.0 / cfg.vehicle.drivetrain_efficiency - o.coefficient
         words = OVERRUN_WORDS.get(o.model, o.model)
         print(f"overrun force: {words} (k = {k:.3f} times the force without losses)")
+        other = {"1/eta": "eta", "eta": "1/eta"}.get(o.model)
+        if other is not None and o.weight >= OVERRUN_WEIGHT_SHOWN:
+            print(
+                f"  not settled yet: the mass averages in {OVERRUN_WORDS[other]} "
+                f"with weight {o.weight:.2f}"
+            )
     print(
         f"overrun rows ({o.overrun_rows}): mass {o.with_kg:.0f} ± "
         f"{o.with_std_kg:.0f} kg with them, {o.without_kg:.0f} ± {o.without_std_kg:.0f} kg "

@@ -13,7 +13,9 @@ force with 1/η; the overrun column's coefficient ``d = 1/η − k`` is 0 when t
 efficiency k is 1/η, ``1/η − η`` when it is a constant η, anything for an ECU drag-torque model
 that is off. The estimator fits ``d`` alongside and uses one of the three models (OVERRUN_MODELS,
 :meth:`MassEstimator._choose_overrun`): the two conventions keep all the mass information of the
-overrun rows, the fitted ``d`` costs some of it.
+overrun rows, the fitted ``d`` costs some of it. While the fitted ``d`` cannot yet tell the two
+conventions apart, the reported mass and std average them by their evidence
+(:meth:`MassEstimator._average_overrun`, :func:`overrun_weight`).
 
 The noise stds start as given (the config's ``noise_std`` through the filter) and are replaced by
 the ones ``noise_source`` reports (the pipeline measures the sensors online,
@@ -169,6 +171,8 @@ WIND_STD_RATIO_MAX = 1.5
 OVERRUN_MODELS = ("1/eta", "eta", "fitted")
 OVERRUN_Z_KEEP = 4.0
 OVERRUN_Z_ENTER = 2.0
+#: The two conventions the reported mass averages while the fitted coefficient is ambiguous.
+OVERRUN_CONVENTIONS = ("1/eta", "eta")
 #: Bartlett bandwidth (s) of the batch-score covariance: batches whose mean row times are closer
 #: than this are correlated with weight 1 − Δt/bandwidth (see module doc).
 COV_BANDWIDTH_S = 30.0
@@ -183,6 +187,14 @@ DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
 
 # --------------------------------------------------------------------------------------------
 # batch-means sandwich covariance
+
+
+def overrun_weight(z_used: float, z_other: float) -> float:
+    """Posterior probability of the other overrun convention, equal priors: the fitted
+    coefficient's likelihood ratio, ``1 / (1 + exp((z_other² − z_used²)/2))`` (z: the fitted
+    coefficient's distance from each convention's value in its σ)."""
+    e = 0.5 * (z_other * z_other - z_used * z_used)
+    return 0.0 if e > 700.0 else 1.0 / (1.0 + math.exp(e))
 
 
 def bartlett(dt: float, bandwidth: float) -> float:
@@ -500,6 +512,8 @@ class MassEstimator:
         self.exact_columns: tuple[int, ...] = (*EXACT_COLUMNS, *extra)
         self._wind_cols = [j for j in range(N_INPUTS, self.n_inputs) if j != overrun_column]
         self._overrun = OVERRUN_MODELS[0]  #: a property of the car: kept over load changes
+        #: the fitted coefficient's z against each convention, after the latest choice (or None)
+        self._overrun_z: dict[str, float] | None = None
         self._xo_value = 0.0  #: the overrun column's coefficient in use
         self.noise_std_config: tuple[float, ...] = std
         self.noise_std: tuple[float, ...] = std  #: current (measured online where available)
@@ -654,6 +668,7 @@ class MassEstimator:
         up to 1–2 %. Fitted, the coefficient is known to a few hundredths within minutes, so
         the two usual conventions are told apart and the chosen one keeps all the information."""
         xo = self.overrun_column
+        self._overrun_z = None
         if xo is None or self.updates < VALID_MIN_BATCHES:
             return
         sol = self._model(self._wind_used, "fitted")
@@ -665,9 +680,50 @@ class MassEstimator:
             return
         sd = math.sqrt(var)
         z = {"1/eta": d / sd, "eta": (d - self.overrun_alt) / sd}
+        self._overrun_z = z
         if abs(z.get(self._overrun, math.inf)) <= OVERRUN_Z_KEEP:
             return
         self._overrun = next((m for m in z if abs(z[m]) <= OVERRUN_Z_ENTER), "fitted")
+
+    def _average_overrun(self, m: float, var: float) -> tuple[float, float]:
+        """Mass and variance averaged over the two overrun conventions (beyond the paper).
+
+        The hysteresis of :meth:`_choose_overrun` keeps the model in use until the evidence
+        is strong, and the two conventions' masses differ by about a percent. While the fitted
+        coefficient lies between them (its σ is 0.03–0.06 after 5–10 minutes, the conventions
+        are 1/η − η ≈ 0.15 apart), reporting one of them alone is biased whenever the car
+        follows the other, with a std that does not know it. So the reported mass is the
+        mixture of both with the weight :func:`overrun_weight` gives the other, and its
+        variance the mixture's (each model's variance plus its spread about the mean). Once
+        one convention is rejected, its weight is nil; a fitted model is reported as is."""
+        weighed = self._other_convention()
+        if weighed is None or weighed[1] <= 0.0:
+            return m, var
+        other, w = weighed
+        alt = self._model(self._wind_used, other)
+        if alt is None:
+            return m, var
+        m_o = float(alt[0][MASS_INDEX])
+        var_o = self._honest_var(*alt)
+        if not (math.isfinite(m_o) and math.isfinite(var_o)):
+            return m, var
+        mean = (1.0 - w) * m + w * m_o
+        return mean, (1.0 - w) * (var + (m - mean) ** 2) + w * (var_o + (m_o - mean) ** 2)
+
+    def _other_convention(self) -> tuple[str, float] | None:
+        """The overrun convention not in use and its weight, or None (no choice made yet, or a
+        fitted model in use)."""
+        z = self._overrun_z
+        if z is None or self._overrun not in OVERRUN_CONVENTIONS:
+            return None
+        other = next(c for c in OVERRUN_CONVENTIONS if c != self._overrun)
+        return other, overrun_weight(z[self._overrun], z[other])
+
+    @property
+    def overrun_weight(self) -> float:
+        """The weight the reported mass gives the overrun convention not in use (0: none)."""
+        weighed = self._other_convention()
+        return 0.0 if weighed is None else weighed[1]
 
     @property
     def overrun_model(self) -> str | None:
@@ -1061,8 +1117,8 @@ class MassEstimator:
         if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
             return
-        m = float(sol[0][MASS_INDEX])
-        std = min(self.mass_std(), self._range_std())
+        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), self.mass_std() ** 2)
+        std = min(math.sqrt(var), self._range_std())
         if m < self.mass_min_kg or m > self.mass_max_kg:
             self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)
             self._std = std
