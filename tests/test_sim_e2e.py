@@ -131,3 +131,27 @@ def test_saved_tyre_scales_spare_the_relearning() -> None:
     state["tyres"]["scale"] = [1.0, 1.0, 1.0, 7.0]
     with pytest.raises(ValueError, match="bad tyres"):
         Pipeline(cfg, db).load_state(state)
+
+
+def test_nearly_noise_free_sensors_raise_no_false_load_change() -> None:
+    """With the sensors at 5 % of the default noise, a low-excitation stretch of cruising
+    (wind, grade) moves a 30 s window's mass by 80 kg while the running std is 3 kg. The
+    window's std scaled from the kernel std of the running solution called that a load change
+    (the drive ended at −3.3 %); scaled from the honest std (long correlations too) it does not,
+    and the drive ends within 1 %."""
+    from canmass.config import load_config
+    from canmass.core.estimator import Status
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg, mass_kg=2038.0, profile="high", duration_s=600.0, seed=8, noise_scale=0.05, db=db
+    )
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    assert p.estimator.counters["load_changes"] == 0
+    assert not any(e.status is Status.LOAD_CHANGE for e in out)
+    assert abs(out[-1].mass_kg / 2038.0 - 1.0) <= 0.01, out[-1]

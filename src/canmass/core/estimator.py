@@ -675,7 +675,7 @@ class MassEstimator:
         if sol is None:
             return
         d = float(sol[0][xo])
-        var = self._honest_var(*sol, groups=False, index=xo)  # the kernel one, as the load test
+        var = self._honest_var(*sol, groups=False, index=xo)  # the kernel one
         if not (math.isfinite(d) and math.isfinite(var) and var > 0):
             return
         sd = math.sqrt(var)
@@ -945,6 +945,9 @@ class MassEstimator:
         solution's honest variance scaled by information, ``sd = σ(m̂)·√(H₂,win/H₂,run + 1)``
         (``H₂`` the eq. 20 entries of the window and of all accepted rows; the ``+ 1`` counts the
         running estimate's own error — conservative, and right when the window is held out).
+        σ(m̂) is :meth:`mass_std`, long correlations included (the group estimate): with nearly
+        noise-free sensors the kernel std alone is a few kg, and a window of low-excitation
+        cruising that wind and grade move by 80 kg looked like a load change.
         A batch is a candidate when ``|Δm| > LOAD_Z·sd`` and ``|Δm| > LOAD_MIN_REL·m̂``;
         candidates are *held* out of the solver; ``LOAD_PERSIST`` consecutive candidates of one
         sign confirm the change: the change point inside the window is located (least-squares
@@ -956,7 +959,7 @@ class MassEstimator:
             return "ok"
         g, m2, m3 = self._window_scores(x)
         dm, _ = self._offset(g, m2)
-        run_std = self.mass_std(groups=False)
+        run_std = self.mass_std(groups=True)
         try:
             h2_win = float(np.linalg.inv(m3)[MASS_INDEX, MASS_INDEX])
             m_run = self.stats.M[:N_INPUTS, :N_INPUTS]
