@@ -171,8 +171,10 @@ WIND_STD_RATIO_MAX = 1.5
 OVERRUN_MODELS = ("1/eta", "eta", "fitted")
 OVERRUN_Z_KEEP = 4.0
 OVERRUN_Z_ENTER = 2.0
-#: The two conventions the reported mass averages while the fitted coefficient is ambiguous.
+#: The two conventions the reported mass averages while the fitted coefficient is ambiguous,
+#: and the weight below which the other one is left out (it would move the mass by < 0.1 g).
 OVERRUN_CONVENTIONS = ("1/eta", "eta")
+OVERRUN_WEIGHT_MIN = 1e-6
 #: Bartlett bandwidth (s) of the batch-score covariance: batches whose mean row times are closer
 #: than this are correlated with weight 1 − Δt/bandwidth (see module doc).
 COV_BANDWIDTH_S = 30.0
@@ -697,7 +699,7 @@ class MassEstimator:
         variance the mixture's (each model's variance plus its spread about the mean). Once
         one convention is rejected, its weight is nil; a fitted model is reported as is."""
         weighed = self._other_convention()
-        if weighed is None or weighed[1] <= 0.0:
+        if weighed is None or weighed[1] < OVERRUN_WEIGHT_MIN:
             return m, var
         other, w = weighed
         alt = self._model(self._wind_used, other)
