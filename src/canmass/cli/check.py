@@ -495,11 +495,13 @@ OVERRUN_WORDS = {
 
 
 def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
+    from canmass.core.estimator import other_convention
+
     if o.model is not None:
         k = 1.0 / cfg.vehicle.drivetrain_efficiency - o.coefficient
         words = OVERRUN_WORDS.get(o.model, o.model)
         print(f"overrun force: {words} (k = {k:.3f} times the force without losses)")
-        other = {"1/eta": "eta", "eta": "1/eta"}.get(o.model)
+        other = other_convention(o.model)
         if other is not None and o.weight >= OVERRUN_WEIGHT_SHOWN:
             print(
                 f"  not settled yet: the mass averages in {OVERRUN_WORDS[other]} "

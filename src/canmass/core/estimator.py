@@ -191,6 +191,14 @@ DEFAULT_NOISE_STD = (0.0, 0.01, 0.5, 20.0)
 # batch-means sandwich covariance
 
 
+def other_convention(model: str | None) -> str | None:
+    """The overrun convention (OVERRUN_CONVENTIONS) that ``model`` is not; None when ``model``
+    is not one of them (a fitted model, or none)."""
+    if model not in OVERRUN_CONVENTIONS:
+        return None
+    return next(c for c in OVERRUN_CONVENTIONS if c != model)
+
+
 def overrun_weight(z_used: float, z_other: float) -> float:
     """Posterior probability of the other overrun convention, equal priors: the fitted
     coefficient's likelihood ratio, ``1 / (1 + exp((z_other² − z_used²)/2))`` (z: the fitted
@@ -716,9 +724,9 @@ class MassEstimator:
         """The overrun convention not in use and its weight, or None (no choice made yet, or a
         fitted model in use)."""
         z = self._overrun_z
-        if z is None or self._overrun not in OVERRUN_CONVENTIONS:
+        other = other_convention(self._overrun)
+        if z is None or other is None:
             return None
-        other = next(c for c in OVERRUN_CONVENTIONS if c != self._overrun)
         return other, overrun_weight(z[self._overrun], z[other])
 
     @property
@@ -1122,7 +1130,7 @@ class MassEstimator:
         if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
             return
-        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), self.mass_std() ** 2)
+        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), self._honest_var(*sol))
         std = min(math.sqrt(var), self._range_std())
         if m < self.mass_min_kg or m > self.mass_max_kg:
             self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)
