@@ -96,6 +96,7 @@ import numpy as np
 
 from canmass.config import Config, EstimatorSettings
 from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
+from canmass.core.regress import N_MODEL_COLUMNS, overrun_column
 from canmass.core.rls import RecursiveLS
 from canmass.core.tls import IncrementalTLS, tls_solve
 from canmass.core.types import Estimate, Status
@@ -112,7 +113,7 @@ __all__ = [
     "make_estimator",
 ]
 
-N_INPUTS = 3
+N_INPUTS = N_MODEL_COLUMNS  #: the paper's columns of A (eq. 13); extra ones follow
 MASS_INDEX = 1
 EXACT_COLUMNS = (0,)
 STATE_VERSION = 3
@@ -1372,8 +1373,6 @@ def overrun_settings(cfg: Config, n_inputs: int) -> dict[str, Any]:
     """The estimator's overrun-column arguments for ``cfg`` with ``n_inputs`` columns: the
     column (:func:`canmass.core.regress.overrun_column`) where the config has one and the
     columns include it (noise stds naming fewer columns: none), and ``1/η − η``."""
-    from canmass.core.regress import overrun_column
-
     xo = overrun_column(cfg)
     eta = cfg.vehicle.drivetrain_efficiency
     return {
