@@ -25,7 +25,7 @@ import multiprocessing as mp
 import statistics
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 MASSES = (2038.0, 2340.0)
 PROFILES = ("low", "high")
@@ -52,6 +52,7 @@ class Task:
     load_change: tuple[float, float] | None = None  #: (t, delta kg)
     variant: str = "physics"
     disturbances: tuple[str, ...] | None = None  #: overrides the variant's disturbances
+    overrun_model: str | None = None  #: the estimator's ``overrun_model`` (None: the config's)
 
 
 @dataclass
@@ -115,6 +116,8 @@ def _run(task: Task) -> list[RunResult]:
     from canmass.sim import mass_at
 
     cfg, db, sim, sim_s = _simulate(task)
+    if task.overrun_model is not None:
+        cfg = replace(cfg, estimator=replace(cfg.estimator, overrun_model=task.overrun_model))
     frames = list(sim.frames)
     base = float(sim.truth["t0"])
     out = []
@@ -465,6 +468,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="LIST",
         help="comma-separated subset of wind,gusts,bends,cornering,spin,bias ('none': none)",
     )
+    ap.add_argument(
+        "--overrun-model",
+        choices=("learn", "power_flow", "constant"),
+        help="the estimator's estimator.overrun_model (default: the config's, learn)",
+    )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
     ap.add_argument("--profile", action="append", choices=PROFILES, help="profiles (both)")
     ap.add_argument(
@@ -486,12 +494,31 @@ def main(argv: list[str] | None = None) -> int:
     dist = None
     if args.disturbances is not None:
         dist = tuple(x for x in args.disturbances.split(",") if x and x != "none")
-    tasks = _grid(args, ("tls", "rls"), _seeds(args), variant=args.variant, disturbances=dist)
+    om = args.overrun_model
+    tasks = _grid(
+        args,
+        ("tls", "rls"),
+        _seeds(args),
+        variant=args.variant,
+        disturbances=dist,
+        overrun_model=om,
+    )
     lc_tasks = (
         []
         if args.no_load_change
         else [
-            Task(m, p, 1.0, 101, max(args.duration, 600), ("tls",), (300, 300), args.variant, dist)
+            Task(
+                m,
+                p,
+                1.0,
+                101,
+                max(args.duration, 600),
+                ("tls",),
+                load_change=(300, 300),
+                variant=args.variant,
+                disturbances=dist,
+                overrun_model=om,
+            )
             for p in (args.profile or PROFILES)
             for m in MASSES
         ]
@@ -512,6 +539,7 @@ def main(argv: list[str] | None = None) -> int:
         f"estimators + {len(lc_tasks)} load-change drives, {args.duration:g} s each, "
         f"simulator variant {args.variant}"
         + (f" disturbances {','.join(dist) or 'none'}" if dist is not None else "")
+        + (f" overrun_model {om}" if om is not None else "")
         + f", wall {wall:.0f} s"
     )
     sim_s = sum(r.sim_s for r in results if r.method in ("tls",)) / max(1, len(tasks) + len(lc))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import pytest
@@ -156,7 +157,10 @@ def test_check_with_the_rav4_log(capsys) -> None:
     rc, out, err = _check(capsys, "--config", str(cfg), str(RAV4_LOG))
     assert rc == 0, err
     assert "53800 frames" in out
-    rows = {line.split()[0]: line.split() for line in out.splitlines() if line.startswith("  ")}
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("  role "))
+    table = itertools.takewhile(lambda line: line.startswith("  "), lines[start:])
+    rows = {line.split()[0]: line.split() for line in table}
     assert rows["vehicle_speed"][1] == "SPEED.SPEED"
     assert int(rows["vehicle_speed"][2]) == 2487
     assert float(rows["vehicle_speed"][3]) == pytest.approx(41.5, abs=0.3)
@@ -281,8 +285,9 @@ def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_powe
     """A drive whose overrun losses follow the power flow (1/η on overrun) and the same drive
     with η in both directions (F = T·i·η/r on overrun too). Learning the overrun model (the
     default), check names the right one and the masses with and without the overrun rows
-    agree; with the learning off, the η drive's overrun rows disagree and check says which
-    settings to consider. Same drive, same seed."""
+    agree, and check names the ``overrun_model`` setting that fixes it; with that setting the
+    rows agree too; with the power-flow convention fixed, the η drive's overrun rows disagree
+    and check says which settings to consider. Same drive, same seed."""
     import re
 
     from canmass.sim.scenario import simulate as simulate_drive
@@ -308,19 +313,29 @@ def test_check_compares_the_overrun_rows_with_the_rest(tmp_path, capsys, by_powe
     rc, out, _ = _check(capsys, str(log))
     assert rc == 0
     model = "F = T·i/(η·r)" if by_power_flow else "F = T·i·η/r"
+    setting = "power_flow" if by_power_flow else "constant"
     assert f"overrun force: {model}" in out, out
+    assert f"settled; if that is the ECU's convention, estimator.overrun_model: {setting}" in out
     assert abs(z_of(out)) <= 1.0, out
     assert "overrun rows disagree" not in out
+    # the setting check suggests: that convention from the first row, the rows agree
     doc = default_doc()
-    doc["estimator"]["learn_overrun"] = False
+    doc["estimator"]["overrun_model"] = setting
     rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(log))
-    assert rc == 0 and "overrun force:" not in out
+    assert rc == 0 and f"overrun force: {model}" in out, out
+    assert f"(estimator.overrun_model: {setting})" in out, out
+    assert abs(z_of(out)) <= 1.0, out
+    assert "overrun rows disagree" not in out
+    # the power-flow convention fixed: the η drive's overrun rows disagree
+    doc["estimator"]["overrun_model"] = "power_flow"
+    rc, out, _ = _check(capsys, "--config", str(write_config(tmp_path, doc)), str(log))
+    assert rc == 0 and "overrun force: F = T·i/(η·r)" in out
     if by_power_flow:
         assert abs(z_of(out)) <= 1.0, out
         assert "overrun rows disagree" not in out
     else:
         assert z_of(out) > 1.0, out
-        assert "consider estimator.learn_overrun: true, or gate.exclude_overrun: true" in out
+        assert "consider estimator.overrun_model: learn, or gate.exclude_overrun: true" in out
 
 
 def test_check_says_when_the_overrun_model_is_not_settled(capsys) -> None:

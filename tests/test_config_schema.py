@@ -95,6 +95,18 @@ def test_invalid_yaml_names_line(tmp_path: Path) -> None:
             lambda d: d["gate"].update(exclude_overrun="yes"),
             "gate.exclude_overrun: must be true or false",
         ),
+        (
+            lambda d: d["estimator"].update(load_change="false"),
+            "estimator.load_change: must be true or false",
+        ),
+        (
+            lambda d: d["estimator"].update(overrun_model="1/eta"),
+            "estimator.overrun_model: must be one of learn, power_flow, constant",
+        ),
+        (
+            lambda d: d["estimator"].update(learn_overrun=False),
+            "estimator.learn_overrun: was replaced by estimator.overrun_model",
+        ),
     ],
 )
 def test_each_mistake_is_named(tmp_path: Path, edit, expected: str) -> None:

@@ -171,3 +171,72 @@ def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_b
     np.testing.assert_allclose(xo[200:], unit[200:])  # after the power flow's smoothing
     np.testing.assert_allclose(ch[200:, 3], unit[200:] / ETA)  # B: 1/η on overrun, m_rot·0
     np.testing.assert_array_equal(overrun_force(unit, np.sign(torque)), np.minimum(unit, 0.0))
+
+
+@pytest.mark.parametrize("setting", ["power_flow", "constant"])
+def test_a_fixed_overrun_model_has_no_overrun_column(setting: str) -> None:
+    """``estimator.overrun_model: power_flow | constant``: no overrun channel or column, and B
+    carries the overrun force with 1/η or with η."""
+    from dataclasses import replace
+
+    from canmass.core.regress import CH, n_channels
+
+    base = load_config(None)
+    cfg = replace(base, estimator=replace(base.estimator, overrun_model=setting))
+    reg = Regressor(cfg)
+    n = 300
+    torque = np.r_[np.full(150, 80.0), np.full(150, -40.0)]
+    roles = {
+        "vehicle_speed": np.full(n, 20.0),
+        "acceleration": np.zeros(n),
+        "clutch_torque": torque,
+        "gear": np.full(n, 3.0),
+        "yaw_rate": np.zeros(n),
+        **{r: np.full(n, 20.0) for r in ("wheel_speed_fl", "wheel_speed_fr")},
+        **{r: np.full(n, 20.0) for r in ("wheel_speed_rl", "wheel_speed_rr")},
+    }
+    ch, _ = reg.run(RegressState(), roles, np.zeros(n, dtype=bool))
+    assert reg.xo_ch is None and overrun_column(cfg) is None
+    assert ch.shape[1] == n_channels(cfg) == CH["wy"] + 1
+    veh = cfg.vehicle
+    unit = torque * veh.gear_ratios[2] * veh.final_drive_ratio / veh.wheel_radius_m
+    overrun_eff = 1.0 / ETA if setting == "power_flow" else ETA
+    np.testing.assert_allclose(ch[200:, CH["B"]], unit[200:] * overrun_eff)
+    np.testing.assert_allclose(ch[:100, CH["B"]], unit[:100] * ETA)
+
+
+def test_a_state_is_refused_under_another_overrun_setting() -> None:
+    """The saved rows' B carries the overrun force by the setting they were made with: a state
+    restores only under the same ``estimator.overrun_model`` (one written before the setting
+    existed counts as power_flow's, and learn's by its extra column)."""
+    from dataclasses import replace
+
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    base = load_config(None)
+    db = load_dbc(base.dbc).db
+    res = simulate(base, mass_kg=2038.0, profile="high", duration_s=120.0, seed=1, db=db)
+
+    def cfg_with(setting: str):
+        return replace(base, estimator=replace(base.estimator, overrun_model=setting))
+
+    states = {}
+    for setting in ("learn", "power_flow"):
+        p = Pipeline(cfg_with(setting), db)
+        list(feed_batches(p, list(res.frames)))
+        p.finish()
+        states[setting] = p.state_dict()
+        assert states[setting]["overrun_model"] == setting
+    for saved, now in (("learn", "power_flow"), ("learn", "constant"), ("power_flow", "constant")):
+        with pytest.raises(ValueError, match=f"overrun_model {saved}, the config says {now}"):
+            Pipeline(cfg_with(now), db).load_state(states[saved])
+    for setting in ("learn", "power_flow"):  # the same setting restores
+        p = Pipeline(cfg_with(setting), db)
+        p.load_state(states[setting])
+        assert p.estimator.updates > 0
+    legacy = {k: v for k, v in states["power_flow"].items() if k != "overrun_model"}
+    Pipeline(cfg_with("power_flow"), db).load_state(legacy)
+    with pytest.raises(ValueError, match="overrun_model power_flow, the config says constant"):
+        Pipeline(cfg_with("constant"), db).load_state(legacy)

@@ -155,3 +155,38 @@ def test_nearly_noise_free_sensors_raise_no_false_load_change() -> None:
     assert p.estimator.counters["load_changes"] == 0
     assert not any(e.status is Status.LOAD_CHANGE for e in out)
     assert abs(out[-1].mass_kg / 2038.0 - 1.0) <= 0.01, out[-1]
+
+
+def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:
+    """A car whose overrun force is T·i·η/r (a constant efficiency; simulated): with
+    ``estimator.overrun_model: constant`` the mass holds the truth within 2σ after 300 s; with
+    ``power_flow`` (1/η on overrun) it reads high beyond its 2σ; ``learn`` (the default) tells
+    it from the data."""
+    from dataclasses import replace
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    base = load_config(None)
+    db = load_dbc(base.dbc).db
+    res = simulate(
+        base,
+        mass_kg=2038.0,
+        profile="low",
+        duration_s=300.0,
+        seed=3,
+        db=db,
+        efficiency_by_power_flow=False,
+    )
+    err, std = {}, {}
+    for setting in ("constant", "power_flow", "learn"):
+        cfg = replace(base, estimator=replace(base.estimator, overrun_model=setting))
+        p = Pipeline(cfg, db)
+        last = (list(feed_batches(p, list(res.frames))) + p.finish())[-1]
+        err[setting] = last.mass_kg - 2038.0
+        std[setting] = last.mass_std_kg
+    assert abs(err["constant"]) <= min(2.0 * std["constant"], 0.005 * 2038.0), (err, std)
+    assert err["power_flow"] > 2.0 * std["power_flow"], (err, std)
+    assert abs(err["learn"]) <= 2.0 * std["learn"], (err, std)

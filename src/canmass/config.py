@@ -47,6 +47,9 @@ FORCE_MODELS: dict[str, tuple[str, ...]] = {
     "motor_torque": ("motor_torque", "vehicle_speed", "acceleration"),
 }
 ESTIMATORS = ("tls", "rls")
+#: ``estimator.overrun_model``: the overrun (engine braking) force learnt from the data, the
+#: losses by the power flow (F = T·i/(η·r) on overrun) or a constant efficiency (F = T·i·η/r)
+OVERRUN_MODEL_CHOICES = ("learn", "power_flow", "constant")
 
 
 def force_torque_role(model: str) -> str:
@@ -207,9 +210,11 @@ class EstimatorSettings:
     #: learn how late the force's message is against the accelerometer and align it once the
     #: evidence is strong (``canmass.core.timing``), on top of any declared ``delay_s``
     learn_delay: bool = True
-    #: learn the drivetrain's efficiency on overrun (``canmass.core.estimator``, overrun models):
-    #: 1/η (the losses follow the power flow), η (a constant efficiency) or a fitted one
-    learn_overrun: bool = True
+    #: the drivetrain's efficiency on overrun (OVERRUN_MODEL_CHOICES): ``learn`` tells from the
+    #: data whether it is 1/η (the losses follow the power flow), η (a constant efficiency) or
+    #: neither (fitted; ``canmass.core.estimator``, overrun models); ``power_flow`` and
+    #: ``constant`` fix 1/η or η for a car whose ECU convention is known
+    overrun_model: str = "learn"
 
 
 @dataclass(frozen=True)
@@ -567,7 +572,15 @@ def parse_config(data: Any, path: Path) -> Config:
     if isinstance(e_raw, str):
         e_raw = {"method": e_raw}
     e_m = r.mapping(e_raw, "estimator")
-    r.unknown_keys(e_m, "estimator", set(EstimatorSettings.__dataclass_fields__))
+    r.unknown_keys(
+        e_m, "estimator", set(EstimatorSettings.__dataclass_fields__) | {"learn_overrun"}
+    )
+    if "learn_overrun" in e_m:
+        r.err(
+            "estimator.learn_overrun",
+            "was replaced by estimator.overrun_model: learn | power_flow | constant "
+            "(learn_overrun: true is learn, false is power_flow)",
+        )
     ed = EstimatorSettings()
     est = EstimatorSettings(
         method=r.choice(e_m, "method", "estimator", ESTIMATORS, "tls"),
@@ -589,10 +602,12 @@ def parse_config(data: Any, path: Path) -> Config:
         )
         or ed.valid_rel_std,
         min_updates=int(r.number(e_m, "min_updates", "estimator", ed.min_updates, lo=1) or 1),
-        load_change=bool(e_m.get("load_change", ed.load_change)),
+        load_change=r.flag(e_m, "load_change", "estimator", ed.load_change),
         wind_model=r.flag(e_m, "wind_model", "estimator", ed.wind_model),
         learn_delay=r.flag(e_m, "learn_delay", "estimator", ed.learn_delay),
-        learn_overrun=r.flag(e_m, "learn_overrun", "estimator", ed.learn_overrun),
+        overrun_model=r.choice(
+            e_m, "overrun_model", "estimator", OVERRUN_MODEL_CHOICES, ed.overrun_model
+        ),
     )
 
     o_m = r.mapping(top.get("output"), "output")

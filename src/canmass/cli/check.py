@@ -492,11 +492,14 @@ OVERRUN_WORDS = {
     "eta": "F = T·i·η/r, a constant efficiency",
     "fitted": "fitted",
 }
+#: The ``estimator.overrun_model`` setting that fixes each convention of the estimator.
+OVERRUN_SETTINGS = {"1/eta": "power_flow", "eta": "constant"}
 
 
 def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
     from canmass.core.estimator import other_convention
 
+    setting = cfg.estimator.overrun_model
     if o.model is not None:
         k = 1.0 / cfg.vehicle.drivetrain_efficiency - o.coefficient
         words = OVERRUN_WORDS.get(o.model, o.model)
@@ -507,6 +510,14 @@ def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
                 f"  not settled yet: the mass averages in {OVERRUN_WORDS[other]} "
                 f"with weight {o.weight:.2f}"
             )
+        elif other is not None:
+            print(
+                "  settled; if that is the ECU's convention, estimator.overrun_model: "
+                f"{OVERRUN_SETTINGS[o.model]} uses it from the first row"
+            )
+    elif setting in OVERRUN_SETTINGS.values():
+        fixed = next(m for m, v in OVERRUN_SETTINGS.items() if v == setting)
+        print(f"overrun force: {OVERRUN_WORDS[fixed]} (estimator.overrun_model: {setting})")
     print(
         f"overrun rows ({o.overrun_rows}): mass {o.with_kg:.0f} ± "
         f"{o.with_std_kg:.0f} kg with them, {o.without_kg:.0f} ± {o.without_std_kg:.0f} kg "
@@ -514,8 +525,8 @@ def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
     )
     if abs(o.z) > OVERRUN_Z_WARN and not cfg.gate.exclude_overrun:
         hint = "gate.exclude_overrun: true"
-        if not cfg.estimator.learn_overrun:
-            hint = "estimator.learn_overrun: true, or " + hint
+        if setting != "learn":
+            hint = "estimator.overrun_model: learn, or " + hint
         print(
             "warning: the overrun rows disagree with the rest: their losses may not follow "
             f"the model (or the ECU's drag torque is off); consider {hint}"

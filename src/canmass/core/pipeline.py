@@ -351,6 +351,7 @@ class Pipeline:
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
             "timing": {"learnt_delay_s": self.learnt_delay_s, "declared_s": self._declared_force},
+            "overrun_model": self.cfg.estimator.overrun_model,
         }
 
     def load_state(self, d: dict) -> None:
@@ -368,6 +369,15 @@ class Pipeline:
             finite = all(math.isfinite(x) for x in (*heading[:2], *sums))
             if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
+        # B of the saved rows carries the overrun force by the setting then. A state written
+        # before the setting existed was made with learn (one more column: the estimator's
+        # noise_std check refuses it in a fixed setting) or power_flow (its rows have 1/η)
+        saved, now = d.get("overrun_model"), self.cfg.estimator.overrun_model
+        if (saved is None and now == "constant") or (saved is not None and saved != now):
+            raise ValueError(
+                f"pipeline state: made with estimator.overrun_model {saved or 'power_flow'}, "
+                f"the config says {now}"
+            )
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)

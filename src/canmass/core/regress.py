@@ -63,9 +63,13 @@ EV_LOW_SPEED = 32  #: engine_power model: v too small to divide by
 EV_OVERRUN = 512
 
 
-def drivetrain_efficiency(power_sign: np.ndarray, eta: float) -> np.ndarray:
+def drivetrain_efficiency(power_sign: np.ndarray, eta: float, constant: bool = False) -> np.ndarray:
     """Losses of the drivetrain model behind eq. (11)'s F: η while the engine drives the wheels,
-    1/η on overrun (negative torque: the wheels drive the engine, the losses add to its drag)."""
+    1/η on overrun (negative torque: the wheels drive the engine, the losses add to its drag);
+    ``constant``: η in both directions (an ECU whose overrun torque already carries the losses,
+    ``estimator.overrun_model: constant``)."""
+    if constant:
+        return np.full(np.shape(power_sign), eta)
     return np.where(power_sign >= 0, eta, 1.0 / eta)
 
 
@@ -165,8 +169,9 @@ def wind_on(cfg: Config) -> bool:
 
 
 def overrun_on(cfg: Config) -> bool:
-    """Whether the overrun channel is used (``learn_overrun``; not when the gate drops overrun)."""
-    return cfg.estimator.learn_overrun and not cfg.gate.exclude_overrun
+    """Whether the overrun channel is used (``overrun_model: learn``; not when the gate drops
+    overrun)."""
+    return cfg.estimator.overrun_model == "learn" and not cfg.gate.exclude_overrun
 
 
 def extra_channels(cfg: Config) -> tuple[str, ...]:
@@ -267,6 +272,7 @@ class Regressor:
         self.final = veh.final_drive_ratio
         self.has_gear = cfg.has("gear")
         self.exclude_overrun = cfg.gate.exclude_overrun
+        self.constant_eta = cfg.estimator.overrun_model == "constant"
         #: the torque whose smoothed sign gives the power flow, and the smoothing time constant
         self.flow_role = force_torque_role(self.model)
         self.flow_tau = 1.0 / (2.0 * math.pi * cfg.filter.cutoff_hz)
@@ -333,7 +339,7 @@ class Regressor:
         # the force without losses once; the losses by the power flow on top (every force
         # model is that force times the efficiency)
         unit = self.tractive_force(roles, v, gear_idx, eta=1.0)
-        force = unit * drivetrain_efficiency(flow, self.eta)
+        force = unit * drivetrain_efficiency(flow, self.eta, self.constant_eta)
         if self.xo_ch is not None:
             out[:, self.xo_ch] = overrun_force(unit, flow)
         if self.exclude_overrun:

@@ -90,9 +90,10 @@ estimator:
   learn_delay: true                # learn how late the force's message is against the
                                    # accelerometer (>= 50 ms, clear evidence) and align it;
                                    # canmass check measures it, delay_s declares it
-  learn_overrun: true              # tell from the data whether the drivetrain's overrun
-                                   # (engine braking) force is T*i/(eta*r), T*i*eta/r or
-                                   # neither (then fitted); false: T*i/(eta*r) always
+  overrun_model: learn             # the drivetrain's overrun (engine braking) force: learn
+                                   # tells from the data whether it is T*i/(eta*r), T*i*eta/r
+                                   # or neither (then fitted); power_flow: T*i/(eta*r) always;
+                                   # constant: T*i*eta/r always (canmass check says which)
 
 output:
   message: MassEstimate
