@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 
 import can
 import numpy as np
@@ -212,6 +213,44 @@ def test_state_round_trip(default, drive) -> None:
     assert q.poll(0.0).updates == p.poll(0.0).updates
     with pytest.raises(ValueError):
         q.load_state({"version": 99})
+
+
+def test_a_state_is_refused_when_the_rows_model_changed(default, drive) -> None:
+    """A state's rows carry the vehicle constants and signal scaling they were made with: a
+    config that changes them (a corrected gear ratio, a flipped accelerometer sign) does not
+    restore it, and the error names what changed; a changed limit or gate restores it."""
+    import dataclasses
+
+    cfg, db = default
+    _, msgs = drive
+    p = Pipeline(cfg, db)
+    _run(p, msgs[: len(msgs) // 2])
+    state = json.loads(json.dumps(p.state_dict()))
+    veh = cfg.vehicle
+    ratios = (veh.gear_ratios[0] * 1.02, *veh.gear_ratios[1:])
+    acc = dataclasses.replace(cfg.signals["acceleration"][0], scale=-1.0)
+    changed = {
+        "vehicle.gear_ratios": dataclasses.replace(
+            cfg, vehicle=dataclasses.replace(veh, gear_ratios=ratios)
+        ),
+        "vehicle.drivetrain_efficiency": dataclasses.replace(
+            cfg, vehicle=dataclasses.replace(veh, drivetrain_efficiency=0.9)
+        ),
+        "signals.acceleration": dataclasses.replace(
+            cfg, signals={**cfg.signals, "acceleration": (acc,)}
+        ),
+    }
+    for key, other in changed.items():
+        with pytest.raises(ValueError, match=f"other settings of {re.escape(key)}$"):
+            Pipeline(other, db).load_state(state)
+    same_rows = dataclasses.replace(
+        cfg,
+        vehicle=dataclasses.replace(veh, mass_max_kg=3500.0, name="renamed"),
+        gate=dataclasses.replace(cfg.gate, v_min_mps=4.0),
+    )
+    q = Pipeline(same_rows, db)
+    q.load_state(state)
+    assert q.poll(0.0).updates == p.poll(0.0).updates
 
 
 def test_open_pipeline_defaults() -> None:

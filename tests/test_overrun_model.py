@@ -208,7 +208,7 @@ def test_a_fixed_overrun_model_has_no_overrun_column(setting: str) -> None:
 def test_a_state_is_refused_under_another_overrun_setting() -> None:
     """The saved rows' B carries the overrun force by the setting they were made with: a state
     restores only under the same ``estimator.overrun_model`` (one written before the setting
-    existed counts as power_flow's, and learn's by its extra column)."""
+    existed is refused under ``constant``, which did not exist then)."""
     from dataclasses import replace
 
     from canmass.core.pipeline import Pipeline, feed_batches
@@ -228,15 +228,14 @@ def test_a_state_is_refused_under_another_overrun_setting() -> None:
         list(feed_batches(p, list(res.frames)))
         p.finish()
         states[setting] = p.state_dict()
-        assert states[setting]["overrun_model"] == setting
     for saved, now in (("learn", "power_flow"), ("learn", "constant"), ("power_flow", "constant")):
-        with pytest.raises(ValueError, match=f"overrun_model {saved}, the config says {now}"):
+        with pytest.raises(ValueError, match=r"other settings of estimator\.overrun_model$"):
             Pipeline(cfg_with(now), db).load_state(states[saved])
     for setting in ("learn", "power_flow"):  # the same setting restores
         p = Pipeline(cfg_with(setting), db)
         p.load_state(states[setting])
         assert p.estimator.updates > 0
-    legacy = {k: v for k, v in states["power_flow"].items() if k != "overrun_model"}
+    legacy = {k: v for k, v in states["power_flow"].items() if k != "row_model"}
     Pipeline(cfg_with("power_flow"), db).load_state(legacy)
-    with pytest.raises(ValueError, match="overrun_model power_flow, the config says constant"):
+    with pytest.raises(ValueError, match=r"before estimator\.overrun_model: constant existed"):
         Pipeline(cfg_with("constant"), db).load_state(legacy)

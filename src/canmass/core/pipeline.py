@@ -60,6 +60,61 @@ MAX_TIMESTAMP_S = 1e12
 FEED_BATCH = 4096
 
 
+#: Vehicle constants that shape the regression rows (a state's rows carry them).
+ROW_VEHICLE_KEYS = (
+    "wheel_radius_m",
+    "final_drive_ratio",
+    "gear_ratios",
+    "gear_inertia_kgm2",
+    "rotating_inertia_kgm2",
+    "drivetrain_efficiency",
+    "frontal_area_m2",
+    "pitch_gradient_deg_per_g",
+)
+
+
+def row_model(cfg: Config) -> dict[str, Any]:
+    """The settings the estimator's rows are made with, by config key (JSON values): the force
+    model, the vehicle constants in B and A, how each role's signal becomes SI, the default air
+    and the overrun setting. A state saved under other values carries rows of another model.
+    Not in it: what only selects rows (gate), the noise model and the delays (both checked on
+    their own), limits, names."""
+    veh = cfg.vehicle
+    out: dict[str, Any] = {"force.model": cfg.force_model}
+    for k in ROW_VEHICLE_KEYS:
+        v = getattr(veh, k)
+        out[f"vehicle.{k}"] = [float(x) for x in v] if isinstance(v, tuple) else float(v)
+    for role, sources in sorted(cfg.signals.items()):
+        out[f"signals.{role}"] = [
+            f"{s.message}.{s.signal} ×{s.scale!r} +{s.offset!r} {s.unit or '(DBC unit)'}"
+            for s in sources
+        ]
+    out["environment"] = [cfg.environment.air_temperature_k, cfg.environment.air_pressure_pa]
+    out["estimator.overrun_model"] = cfg.estimator.overrun_model
+    out["rows_hz"] = float(cfg.rows_hz)
+    return out
+
+
+def _check_row_model(saved: Any, cfg: Config) -> None:
+    """ValueError naming the keys whose values differ from the state's (``row_model``). A state
+    written before the row model was saved is taken as it comes, except under
+    ``overrun_model: constant``, which did not exist then."""
+    now = row_model(cfg)
+    if saved is None:
+        if now["estimator.overrun_model"] == "constant":
+            raise ValueError(
+                "pipeline state: made before estimator.overrun_model: constant existed"
+            )
+        return
+    if not isinstance(saved, dict):
+        raise ValueError("pipeline state: bad row model")
+    changed = [k for k in now if saved.get(k) != now[k]]
+    if changed:
+        raise ValueError(
+            "pipeline state: its rows were made with other settings of " + ", ".join(changed)
+        )
+
+
 @dataclass
 class _Slot:
     """Pending frames of one configured message."""
@@ -351,7 +406,7 @@ class Pipeline:
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
             "timing": {"learnt_delay_s": self.learnt_delay_s, "declared_s": self._declared_force},
-            "overrun_model": self.cfg.estimator.overrun_model,
+            "row_model": row_model(self.cfg),
         }
 
     def load_state(self, d: dict) -> None:
@@ -369,15 +424,7 @@ class Pipeline:
             finite = all(math.isfinite(x) for x in (*heading[:2], *sums))
             if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
-        # B of the saved rows carries the overrun force by the setting then. A state written
-        # before the setting existed was made with learn (one more column: the estimator's
-        # noise_std check refuses it in a fixed setting) or power_flow (its rows have 1/η)
-        saved, now = d.get("overrun_model"), self.cfg.estimator.overrun_model
-        if (saved is None and now == "constant") or (saved is not None and saved != now):
-            raise ValueError(
-                f"pipeline state: made with estimator.overrun_model {saved or 'power_flow'}, "
-                f"the config says {now}"
-            )
+        _check_row_model(d.get("row_model"), self.cfg)
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)
