@@ -74,6 +74,10 @@ gate:                              # paper IV-C driving-state observer, plus cor
                                    # gear signal is not in step with the engaged ratio
   corner_dilate_s: 0.0            # cornering is tested on the filtered wheel speeds: no
                                    # settling dilation needed after it
+  # gear_dilate_s:                 # after an open clutch or a gear change; unset: 0.3 with
+                                   # the clutch_torque model (its torque is the one through the
+                                   # clutch: zero while open), dilate_s with the others. Set
+                                   # it (e.g. 1.5) if the clutch torque signal is a request
   exclude_overrun: false           # true: engine braking / recuperation rows are not used (for
                                    # overrun losses that do not follow F = T*i/(eta*r))
 

@@ -16,6 +16,7 @@ from canmass.core.gate import Gate, GateState
 from canmass.core.regress import (
     CH,
     EV_BRAKE,
+    EV_OPEN_CLUTCH,
     EV_OVERRUN,
     EV_SHIFT,
     Regressor,
@@ -292,14 +293,47 @@ def test_gate_dilates_events_by_dilate_s() -> None:
     assert rows.tolist() == [k for k in range(0, 300, 10) if not 101 <= k <= 151]
 
 
-def test_gate_shift_excludes_before_and_after_even_across_blocks() -> None:
-    gate = Gate(GateSettings(dilate_s=0.5, startup_s=0, shift_dilate_s=0.3), 100, 10)
+@pytest.mark.parametrize(("force_model", "last"), [("engine_power", 285), ("clutch_torque", 265)])
+def test_gate_shift_excludes_before_and_after_even_across_blocks(force_model, last) -> None:
+    """``shift_dilate_s`` before and after a gear change, then ``dilate_s`` after it, except
+    with the clutch-torque force model (``gear_dilate_s`` defaults to 0.3 s there)."""
+    s = GateSettings(dilate_s=0.5, startup_s=0, shift_dilate_s=0.3)
+    gate = Gate(s, 100, 10, force_model=force_model)
     f = _filtered(400)
     ev = np.zeros(400, np.uint8)
     ev[205] = EV_SHIFT
     for block in (400, 7, 100, 1):
         rows, _ = _run_gate(gate, f, ev, block=block)
-        assert rows.tolist() == [k for k in range(0, 400, 10) if not 175 <= k <= 285], block
+        assert rows.tolist() == [k for k in range(0, 400, 10) if not 175 <= k <= last], block
+
+
+def test_gate_open_clutch_and_shifts_have_their_own_dilation() -> None:
+    """An open clutch or a gear change alone is dilated by ``gear_dilate_s``: by default 0.3 s with
+    the clutch-torque force model (its torque is the one through the clutch, so the per-tick
+    model holds through both), ``dilate_s`` with the others; set, it applies to every force
+    model. A tick with the clutch open *and* braking keeps the full ``dilate_s``."""
+    f = _filtered(500)
+    ev = np.zeros(500, np.uint16)
+    ev[100:131] = EV_OPEN_CLUTCH  # coasting
+    ev[131] = EV_SHIFT  # and in gear again
+    ev[300:311] = EV_OPEN_CLUTCH
+    ev[305] |= EV_BRAKE
+    cases = [  # gear_dilate_s, force model, the last excluded tick after either stretch
+        (None, "clutch_torque", 161, 355),
+        (0.0, "clutch_torque", 131, 355),
+        (None, "engine_power", 181, 360),
+        (None, "motor_torque", 181, 360),
+        (0.2, "engine_power", 151, 355),
+        (0.2, "clutch_torque", 151, 355),
+    ]
+    for gear_dilate, model, last, last2 in cases:
+        s = GateSettings(startup_s=0, dilate_s=0.5, shift_dilate_s=0, gear_dilate_s=gear_dilate)
+        gate = Gate(s, 100, 10, force_model=model)
+        for block in (500, 7):
+            rows, _ = _run_gate(gate, f, ev, block=block)
+            assert rows.tolist() == [
+                k for k in range(0, 500, 10) if not 100 <= k <= last and not 300 <= k <= last2
+            ], (gear_dilate, model, block)
 
 
 def test_gate_startup_and_thresholds() -> None:

@@ -96,6 +96,10 @@ def test_invalid_yaml_names_line(tmp_path: Path) -> None:
             "gate.exclude_overrun: must be true or false",
         ),
         (
+            lambda d: d["gate"].update(gear_dilate_s=-1.0),
+            "gate.gear_dilate_s: must be",
+        ),
+        (
             lambda d: d["estimator"].update(load_change="false"),
             "estimator.load_change: must be true or false",
         ),
@@ -159,3 +163,23 @@ def test_estimator_may_be_a_name() -> None:
 def test_unit_conversions(unit: str, value: float, si: float) -> None:
     c = units.conversion(unit)
     assert value * c.factor + c.shift == pytest.approx(si, rel=1e-12)
+
+
+def test_gear_dilation_defaults_by_force_model(tmp_path: Path) -> None:
+    """``gate.gear_dilate_s`` unset is None (0.3 s with clutch_torque, dilate_s otherwise: the
+    gate's ``gear_dilate_s``); set, it is taken as given."""
+    from canmass.core.gate import gear_dilate_s
+
+    cfg = load_config(ROOT / "config" / "canmass.yaml")
+    assert cfg.gate.gear_dilate_s is None
+    assert gear_dilate_s(cfg.gate, "clutch_torque") == 0.3
+    assert gear_dilate_s(cfg.gate, "engine_power") == cfg.gate.dilate_s == 1.5
+    doc = _default_doc()
+    doc["gate"]["gear_dilate_s"] = 0.8
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    cfg = load_config(p)
+    assert cfg.gate.gear_dilate_s == 0.8
+    assert (
+        gear_dilate_s(cfg.gate, "clutch_torque") == gear_dilate_s(cfg.gate, "motor_torque") == 0.8
+    )

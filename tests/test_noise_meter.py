@@ -140,9 +140,12 @@ def test_measured_noise_survives_a_restart() -> None:
     db = load_dbc(cfg.dbc).db
     sim = simulate(cfg, mass_kg=2340, profile="high", duration_s=90, seed=5, noise_scale=3.0, db=db)
     frames = list(sim.frames)
-    half = len(frames) // 2
     a = Pipeline(cfg, db)
-    a.feed(frames[:half])
+    for i in range(0, len(frames), 1000):  # until the measured stds are in use
+        a.feed(frames[i : i + 1000])
+        if a.estimator.counters["noise_updates"]:
+            break
+    assert a.estimator.counters["noise_updates"] == 1 and i + 1000 < len(frames)
     state = json.loads(json.dumps(a.state_dict()))
     b = Pipeline(cfg, db)
     b.load_state(state)

@@ -176,10 +176,17 @@ class GateSettings:
     startup_s: float = 2.0  #: rows ignored after the start of data or a gap
     #: extra exclusion before and after a gear change (s). 0 by default: B is formed per tick
     #: from the reported gear's ratio and inertia before the filter, so a shift does not break
-    #: the per-tick model; an open clutch (gear 0) is excluded as its own event and every shift
-    #: still gets ``dilate_s`` after it. Raise it for a gear signal that is not in step with
-    #: the engaged ratio (e.g. a dual-clutch handover reported late).
+    #: the per-tick model; an open clutch (gear 0) is excluded as its own event. Raise it for a
+    #: gear signal that is not in step with the engaged ratio (e.g. a dual-clutch handover
+    #: reported late).
     shift_dilate_s: float = 0.0
+    #: dilation after an open clutch (gear 0) or a gear change instead of ``dilate_s``. None
+    #: (default): 0.3 s with the ``clutch_torque`` force model, whose signal is the torque
+    #: through the clutch (zero while it is open, so the wheel force it gives is right then too,
+    #: and B is formed per tick with the engaged gear's ratio): the filter carries no model error
+    #: out of those ticks; ``dilate_s`` with the other force models, whose torque does not reach
+    #: the wheels while the clutch is open (``canmass.core.gate.gear_dilate_s``)
+    gear_dilate_s: float | None = None
     #: dilation of a cornering event instead of ``dilate_s``. 0 by default: the cornering test
     #: runs on the *filtered* wheel speeds, so when it passes a row the filter's tail of the
     #: curve is already in what it tested (the cornering force, ~m·a_y²/(C·g), is a few N at
@@ -563,8 +570,9 @@ def parse_config(data: Any, path: Path) -> Config:
         **{
             k: r.number(g_m, k, "gate", getattr(gd, k), lo=0.0)
             for k in GateSettings.__dataclass_fields__
-            if k != "exclude_overrun"
+            if k not in ("exclude_overrun", "gear_dilate_s")
         },
+        gear_dilate_s=r.number(g_m, "gear_dilate_s", "gate", None, lo=0.0),
         exclude_overrun=r.flag(g_m, "exclude_overrun", "gate", gd.exclude_overrun),
     )
 

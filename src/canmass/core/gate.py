@@ -9,12 +9,16 @@ speed too low for the force model, slip or cornering. Because the low-pass is ca
 is extended by ``dilate_s`` after it (filter settling), except cornering, extended by
 ``corner_dilate_s`` (default 0): it is tested on the filtered wheel speeds, so the rows it passes
 already carry the filter's tail of the curve in what was tested, and its force (∝ a_y²) is small
-at the limit. A gear change additionally excludes
-``shift_dilate_s`` before and after it (default 0: B is formed per tick from the reported gear's
-ratio and inertia before the filter, so a shift keeps the per-tick model; only a gear signal out
-of step with the engaged ratio needs more). The start of data (or of a new segment after a gap)
-excludes ``startup_s``. The look-ahead needed for the pre-shift window is handled by holding
-candidate rows until ``shift_dilate_s`` of later ticks have been seen.
+at the limit; and except an open clutch or a gear change alone, extended by ``gear_dilate_s``
+(:func:`gear_dilate_s`: by default 0.3 s with the clutch-torque force model, whose torque is the
+one through the clutch, so the per-tick model holds through both and the filter has no model
+error to carry out of them; the rows after a shift are among the most excited). A gear change
+additionally excludes ``shift_dilate_s`` before and after it (default 0: B is formed per tick
+from the reported gear's ratio and inertia before the filter, so a shift keeps the per-tick
+model; only a gear signal out of step with the engaged ratio needs more). The start of data
+(or of a new segment after a gap) excludes ``startup_s``. The look-ahead needed for the
+pre-shift window is handled by holding candidate rows until ``shift_dilate_s`` of later ticks
+have been seen.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 
 from canmass.config import GateSettings
 from canmass.core import downsample
-from canmass.core.regress import CH, EV_SHIFT, finish_rows
+from canmass.core.regress import CH, EV_OPEN_CLUTCH, EV_SHIFT, finish_rows
 
 EV_SPEED = 64  #: |v| <= v_min (filtered)
 #: Standstill for the load-change test: filtered |v| below this for STANDSTILL_S.
@@ -40,6 +44,27 @@ TYRE_RING = 6000
 TYRE_MIN_ROWS = 1200
 TYRE_UPDATE_ROWS = 600
 TYRE_MIN_MPS = 5.0
+
+#: The gear's own events: an open clutch (gear 0) and a gear change (``gear_dilate_s``).
+GEAR_EVENTS = EV_OPEN_CLUTCH | EV_SHIFT
+#: Dilation (s) after them with the clutch-torque force model when ``gear_dilate_s`` is unset.
+#: The per-tick model holds through both (no settling needed); this short hold-off covers the
+#: torque's return as the clutch closes and a gear message slower than the torque's. Chosen by
+#: measurement among 0, 0.3, 0.5 and 0.8 s (README, "Gear events"): 0 and 0.3 s read alike on the
+#: accuracy benchmark, 0.3 s costs less where the torque's learnt delay is 20 ms off.
+GEAR_DILATE_CLUTCH_S = 0.3
+
+
+def gear_dilate_s(settings: GateSettings, force_model: str) -> float:
+    """The dilation after an open clutch or a gear change alone: ``gear_dilate_s`` when set;
+    else ``GEAR_DILATE_CLUTCH_S`` for the ``clutch_torque`` force model (its signal is the
+    torque through the clutch, so the per-tick model holds through both: zero force while
+    open, the engaged ratio per tick) and ``dilate_s`` for the others (engine or motor torque
+    does not reach the wheels while the clutch is open)."""
+    if settings.gear_dilate_s is not None:
+        return settings.gear_dilate_s
+    return GEAR_DILATE_CLUTCH_S if force_model == "clutch_torque" else settings.dilate_s
+
 
 #: Filtered channels of the wheel speeds fl, fr, rl, rr.
 WHEEL_COLS = [CH[w] for w in ("fl", "fr", "rl", "rr")]
@@ -94,10 +119,12 @@ class Gate:
         driven_axle: str = "all",
         track_width_m: float = 1.6,
         wheels: bool = False,
+        force_model: str = "clutch_torque",
     ) -> None:
         self.s = settings
         self.rate_hz = rate_hz
         self.every = downsample.step(rate_hz, rows_hz)
+        self.gear_dilate = round(gear_dilate_s(settings, force_model) * rate_hz)
         self.dilate = round(settings.dilate_s * rate_hz)
         self.corner_dilate = round(settings.corner_dilate_s * rate_hz)
         self.shift = round(settings.shift_dilate_s * rate_hz)
@@ -205,8 +232,12 @@ class Gate:
             horizon = np.where(ev != 0, k + self.dilate, -(2**62))
             if self.corner_dilate != self.dilate:  # cornering alone: its own dilation
                 horizon = np.where(ev == EV_CORNER, k + self.corner_dilate, horizon)
+            # an open clutch or a gear change alone: their own dilation
+            gear_only = (ev != 0) & ((ev & ~np.uint16(GEAR_EVENTS)) == 0)
+            horizon = np.where(gear_only, k + self.gear_dilate, horizon)
             if any_shift:
-                horizon = np.where(shift, k + self.shift + self.dilate, horizon)
+                after = np.where(gear_only, self.gear_dilate, self.dilate)
+                horizon = np.where(shift, k + self.shift + after, horizon)
             running = np.maximum.accumulate(np.concatenate(([state.until], horizon)))[1:]
             state.until = int(running[-1])
             evr = ev[rows]

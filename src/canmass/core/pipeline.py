@@ -249,6 +249,7 @@ class Pipeline:
             driven_axle=veh.driven_axle,
             track_width_m=veh.track_width_m,
             wheels=all(w in roles for w in WHEEL_ROLES),
+            force_model=cfg.force_model,
         )
         self._gstate = GateState()
         width = len(keys)
