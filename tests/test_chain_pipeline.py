@@ -15,7 +15,7 @@ from canmass.core.pipeline import Pipeline, feed_batches
 from canmass.core.types import Status
 from canmass.dbc import load_dbc
 from canmass.shell.vehicle import open_pipeline
-from chain_synth import Drive, OlsStandIn, default_doc, frames, simulate, write_config
+from chain_synth import ROOT, Drive, OlsStandIn, default_doc, frames, simulate, write_config
 
 
 @pytest.fixture(scope="module")
@@ -215,10 +215,11 @@ def test_state_round_trip(default, drive) -> None:
         q.load_state({"version": 99})
 
 
-def test_a_state_is_refused_when_the_rows_model_changed(default, drive) -> None:
+def test_a_state_is_refused_when_the_rows_model_changed(default, drive, tmp_path) -> None:
     """A state's rows carry the vehicle constants and signal scaling they were made with: a
     config that changes them (a corrected gear ratio, a flipped accelerometer sign) does not
-    restore it, and the error names what changed; a changed limit or gate restores it."""
+    restore it, nor does a DBC with another factor for a role's signal, and the error names what
+    changed; a changed limit or gate restores it."""
     import dataclasses
 
     cfg, db = default
@@ -243,6 +244,16 @@ def test_a_state_is_refused_when_the_rows_model_changed(default, drive) -> None:
     for key, other in changed.items():
         with pytest.raises(ValueError, match=f"other settings of {re.escape(key)}$"):
             Pipeline(other, db).load_state(state)
+    # the DBC's factor of a signal is part of it too
+    from canmass.dbc import load_dbc
+
+    text = (ROOT / "dbc" / "canmass.dbc").read_text()
+    edited = tmp_path / "edited.dbc"
+    edited.write_text(
+        text.replace("LongAccel : 16|16@1- (0.001,0)", "LongAccel : 16|16@1- (0.002,0)")
+    )
+    with pytest.raises(ValueError, match=r"other settings of signals\.acceleration$"):
+        Pipeline(cfg, load_dbc(str(edited)).db).load_state(state)
     same_rows = dataclasses.replace(
         cfg,
         vehicle=dataclasses.replace(veh, mass_max_kg=3500.0, name="renamed"),

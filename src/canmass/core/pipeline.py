@@ -73,12 +73,29 @@ ROW_VEHICLE_KEYS = (
 )
 
 
-def row_model(cfg: Config) -> dict[str, Any]:
+def _dbc_signal(db: cantools.database.Database | None, message: str, signal: str) -> str:
+    """How the DBC lays out and scales a signal (frame id, bits, factor, offset, unit)."""
+    if db is None:
+        return ""
+    try:
+        msg = db.get_message_by_name(message)
+        sig = msg.get_signal_by_name(signal)
+    except KeyError:
+        return " (not in the DBC)"
+    return (
+        f" [0x{msg.frame_id:X} {sig.start}|{sig.length}@{sig.byte_order} "
+        f"{'signed' if sig.is_signed else 'unsigned'} ×{float(sig.scale)!r} +{float(sig.offset)!r} "
+        f"{sig.unit or ''}]"
+    )
+
+
+def row_model(cfg: Config, db: cantools.database.Database | None = None) -> dict[str, Any]:
     """The settings the estimator's rows are made with, by config key (JSON values): the force
-    model, the vehicle constants in B and A, how each role's signal becomes SI, the default air
-    and the overrun setting. A state saved under other values carries rows of another model.
-    Not in it: what only selects rows (gate), the noise model and the delays (both checked on
-    their own), limits, names."""
+    model, the vehicle constants in B and A, how each role's signal becomes SI (the config's
+    source, scale, offset and unit, and with ``db`` the DBC's layout and factor of it), the
+    default air and the overrun setting. A state saved under other values carries rows of
+    another model. Not in it: what only selects rows (gate), the noise model and the delays
+    (both checked on their own), limits, names."""
     veh = cfg.vehicle
     out: dict[str, Any] = {"force.model": cfg.force_model}
     for k in ROW_VEHICLE_KEYS:
@@ -87,6 +104,7 @@ def row_model(cfg: Config) -> dict[str, Any]:
     for role, sources in sorted(cfg.signals.items()):
         out[f"signals.{role}"] = [
             f"{s.message}.{s.signal} ×{s.scale!r} +{s.offset!r} {s.unit or '(DBC unit)'}"
+            + _dbc_signal(db, s.message, s.signal)
             for s in sources
         ]
     out["environment"] = [cfg.environment.air_temperature_k, cfg.environment.air_pressure_pa]
@@ -95,11 +113,11 @@ def row_model(cfg: Config) -> dict[str, Any]:
     return out
 
 
-def _check_row_model(saved: Any, cfg: Config) -> None:
+def _check_row_model(saved: Any, cfg: Config, db: cantools.database.Database | None) -> None:
     """ValueError naming the keys whose values differ from the state's (``row_model``). A state
     written before the row model was saved is taken as it comes, except under
     ``overrun_model: constant``, which did not exist then."""
-    now = row_model(cfg)
+    now = row_model(cfg, db)
     if saved is None:
         if now["estimator.overrun_model"] == "constant":
             raise ValueError(
@@ -407,7 +425,7 @@ class Pipeline:
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
             "timing": {"learnt_delay_s": self.learnt_delay_s, "declared_s": self._declared_force},
-            "row_model": row_model(self.cfg),
+            "row_model": row_model(self.cfg, self.db),
         }
 
     def load_state(self, d: dict) -> None:
@@ -425,7 +443,7 @@ class Pipeline:
             finite = all(math.isfinite(x) for x in (*heading[:2], *sums))
             if len(sums) != len(RegressState.offset_sums) or not finite:
                 raise ValueError("pipeline state: bad heading")
-        _check_row_model(d.get("row_model"), self.cfg)
+        _check_row_model(d.get("row_model"), self.cfg, self.db)
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)
