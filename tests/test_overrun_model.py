@@ -146,10 +146,9 @@ def test_an_ambiguous_overrun_efficiency_is_averaged() -> None:
     assert abs(e.mass_kg - 2000.0) <= 2.0 * e.mass_std_kg, (e.mass_kg, e.mass_std_kg)
 
 
-def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_back() -> None:
-    """Regress: the overrun channel is T·i·i_f/r (no η) on ticks whose power-flow torque is
-    below 0 and 0 elsewhere; B keeps its 1/η there."""
-    cfg = load_config(None)
+def _drive_then_overrun(cfg):
+    """Regress 3 s at 20 m/s in 3rd gear: 80 N·m, then −40 N·m (overrun). Returns the
+    regressor, the channels and the tractive force at unit efficiency per tick."""
     reg = Regressor(cfg)
     n = 300
     torque = np.r_[np.full(150, 80.0), np.full(150, -40.0)]
@@ -163,14 +162,22 @@ def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_b
         **{r: np.full(n, 20.0) for r in ("wheel_speed_rl", "wheel_speed_rr")},
     }
     ch, _ = reg.run(RegressState(), roles, np.zeros(n, dtype=bool))
-    xo = ch[:, reg.xo_ch]
     veh = cfg.vehicle
     unit = torque * veh.gear_ratios[2] * veh.final_drive_ratio / veh.wheel_radius_m
+    return reg, ch, unit
+
+
+def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_back() -> None:
+    """Regress: the overrun channel is T·i·i_f/r (no η) on ticks whose power-flow torque is
+    below 0 and 0 elsewhere; B keeps its 1/η there."""
+    cfg = load_config(None)
+    reg, ch, unit = _drive_then_overrun(cfg)
+    xo = ch[:, reg.xo_ch]
     assert reg.xo_ch == ch.shape[1] - 1 and overrun_column(cfg) == 5
     assert np.all(xo[:150] == 0.0)
     np.testing.assert_allclose(xo[200:], unit[200:])  # after the power flow's smoothing
     np.testing.assert_allclose(ch[200:, 3], unit[200:] / ETA)  # B: 1/η on overrun, m_rot·0
-    np.testing.assert_array_equal(overrun_force(unit, np.sign(torque)), np.minimum(unit, 0.0))
+    np.testing.assert_array_equal(overrun_force(unit, np.sign(unit)), np.minimum(unit, 0.0))
 
 
 @pytest.mark.parametrize("setting", ["power_flow", "constant"])
@@ -183,23 +190,9 @@ def test_a_fixed_overrun_model_has_no_overrun_column(setting: str) -> None:
 
     base = load_config(None)
     cfg = replace(base, estimator=replace(base.estimator, overrun_model=setting))
-    reg = Regressor(cfg)
-    n = 300
-    torque = np.r_[np.full(150, 80.0), np.full(150, -40.0)]
-    roles = {
-        "vehicle_speed": np.full(n, 20.0),
-        "acceleration": np.zeros(n),
-        "clutch_torque": torque,
-        "gear": np.full(n, 3.0),
-        "yaw_rate": np.zeros(n),
-        **{r: np.full(n, 20.0) for r in ("wheel_speed_fl", "wheel_speed_fr")},
-        **{r: np.full(n, 20.0) for r in ("wheel_speed_rl", "wheel_speed_rr")},
-    }
-    ch, _ = reg.run(RegressState(), roles, np.zeros(n, dtype=bool))
+    reg, ch, unit = _drive_then_overrun(cfg)
     assert reg.xo_ch is None and overrun_column(cfg) is None
     assert ch.shape[1] == n_channels(cfg) == CH["wy"] + 1
-    veh = cfg.vehicle
-    unit = torque * veh.gear_ratios[2] * veh.final_drive_ratio / veh.wheel_radius_m
     overrun_eff = 1.0 / ETA if setting == "power_flow" else ETA
     np.testing.assert_allclose(ch[200:, CH["B"]], unit[200:] * overrun_eff)
     np.testing.assert_allclose(ch[:100, CH["B"]], unit[:100] * ETA)
