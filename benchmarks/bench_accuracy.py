@@ -448,6 +448,8 @@ def project(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from canmass.config import OVERRUN_MODEL_CHOICES
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds per cell (5)")
     ap.add_argument(
@@ -470,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--overrun-model",
-        choices=("learn", "power_flow", "constant"),
+        choices=OVERRUN_MODEL_CHOICES,
         help="the estimator's estimator.overrun_model (default: the config's, learn)",
     )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
