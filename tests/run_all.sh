@@ -95,9 +95,11 @@ REPORTS=$(mktemp -d "${TMPDIR:-/tmp}/canmass-tests.XXXXXX")
 trap 'rm -rf "$REPORTS"' EXIT
 
 # --- 4. native tests ---------------------------------------------------------------------------
-say "pytest (native, not vcan)"
-"$PY" -m pytest -q -m "not vcan" --junitxml="$REPORTS/native.xml" -p no:cacheprovider \
-    --basetemp="$REPORTS/native-tmp"
+# one pytest-xdist worker per CPU (PYTEST_WORKERS overrides; 0: no workers); worksteal keeps the
+# few long end-to-end tests from queueing behind each other
+say "pytest (native, not vcan; ${PYTEST_WORKERS:-auto} workers)"
+"$PY" -m pytest -q -m "not vcan" -n "${PYTEST_WORKERS:-auto}" --dist worksteal \
+    --junitxml="$REPORTS/native.xml" -p no:cacheprovider --basetemp="$REPORTS/native-tmp"
 pytest_rc $? "native pytest"
 NATIVE_COUNT=$(junit_count "$REPORTS/native.xml")
 
