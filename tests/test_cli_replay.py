@@ -61,9 +61,11 @@ def test_replay_rav4_minute_decodes_without_errors(tmp_path, capsys) -> None:
     assert "53800 frames" in summary
     for bad in ("malformed", "short_dlc", "out_of_range", "late"):
         assert bad not in summary
-    # the RAV4's accelerometer is noisier than the default guess, its speed quieter
-    assert "acceleration 0.0867 (noise_std 0.05)" in noise
-    assert "vehicle_speed 0.0167 (noise_std 0.05)" in noise
+    # the RAV4's accelerometer is noisier than the default guess, its speed quieter; both are
+    # held longer than a 100 Hz tick (KINEMATICS every 12 ms, SPEED every 24 ms; the 12 % of
+    # ACCEL_X frames that repeat a quantised value are new noise, not a hold)
+    assert "acceleration 0.0867 (noise_std 0.05, held 1.5 ticks)" in noise
+    assert "vehicle_speed 0.0167 (noise_std 0.05, held 2.6 ticks)" in noise
     # a mass in the plausible range for a loaded RAV4 (reference 1792 kg ± 5 %, see README)
     assert 1300 <= recs[-1]["mass_kg"] <= 2600
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from canmass.core.noise import NoiseMeter, second_differences
+from canmass.core.noise import HOLD_MAX_S, NoiseMeter, cycle_hold, second_differences
 from canmass.core.tls import IncrementalTLS, tls_solve
 
 
@@ -84,6 +86,60 @@ def test_nan_breaks_the_chain() -> None:
     meter.add(0, np.arange(7.0), np.array([0.0, 1.0, 4.0, np.nan, 100.0, -50.0, 7.0]))
     meter.advance(10.0)
     assert meter.samples(0) == 2  # (0,1,4) and (100,-50,7); none across the NaN
+
+
+@pytest.mark.parametrize("period_s", [0.01, 0.02, 0.04, 0.1])
+def test_the_hold_is_the_noise_power_a_slow_signal_brings_onto_the_grid(period_s: float) -> None:
+    """White noise sent every ``period_s`` (±1 ms jitter, 2 % of the frames lost), held on the
+    100 Hz grid and filtered by the default low-pass: its filtered variance is the meter's
+    hold factor times σ²·Σh² (what the filter's gain assumes for white noise on the grid)."""
+    from scipy import signal
+
+    from canmass.config import load_config
+    from canmass.core import filter as lowpass
+
+    rng = np.random.default_rng(11)
+    n = int(2000 / period_s)
+    ts = np.arange(n) * period_s + rng.uniform(-0.001, 0.001, n)
+    ts = ts[rng.uniform(size=n) > 0.02]
+    x = rng.standard_normal(len(ts))
+    meter = NoiseMeter([1.0])
+    for i in range(0, len(ts), 333):
+        meter.add(0, ts[i : i + 333], x[i : i + 333])
+    meter.advance(ts[-1])
+    hold = meter.hold(0)
+    assert hold is not None
+    assert hold >= cycle_hold(period_s, 100.0) / 0.98 * 0.97  # at least the cycle and the losses
+
+    grid = np.arange(np.ceil(ts[0] * 100) + 100, np.floor(ts[-1] * 100)) / 100  # ticks k/rate
+    held = x[np.searchsorted(ts, grid, side="right") - 1]  # the aligner's zero-order hold
+    sos = lowpass.design(load_config(None).filter, 100.0)
+    out = signal.sosfilt(sos, held)[500:]
+    gain = lowpass.noise_gain(sos)
+    assert np.var(out) / gain**2 == pytest.approx(hold, rel=0.08)
+
+
+def test_the_hold_counts_values_the_sender_repeats_but_not_standing_still() -> None:
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 100, 0.01)
+    x = np.repeat(rng.standard_normal(len(t) // 2), 2)  # a fresh value every 2nd frame
+    x[3000:5000] = 0.0  # 20 s standing still: one long interval, not a hold
+    meter = NoiseMeter([1.0])
+    meter.add(0, t, x)
+    assert meter.hold(0) is None  # nothing counted before advance
+    meter.advance(t[-1])
+    assert meter.hold(0) == pytest.approx(2.0, rel=0.01)
+    assert HOLD_MAX_S < 20.0
+    # a quantised signal drawing the same value now and then (~15 % of the frames): every frame
+    # is new noise, the hold stays that of the frames
+    q = NoiseMeter([1.0])
+    xq = np.round(rng.standard_normal(len(t)) / 0.55) * 0.55
+    assert 0.1 < np.mean(xq[1:] == xq[:-1]) < 0.3
+    q.add(0, t + 0.003, xq)
+    q.advance(t[-1] + 1.0)
+    assert q.hold(0) == pytest.approx(1.0)
+    assert cycle_hold(0.005, 100.0) == 1.0  # faster than the grid: white on it
+    assert cycle_hold(0.04, 100.0) == pytest.approx(4.0)
 
 
 def test_rescale_equals_a_fresh_solve_with_the_new_stds() -> None:
@@ -171,3 +227,29 @@ def test_force_signals_without_noise_do_not_break_tls(tmp_path) -> None:
     pipe = Pipeline(cfg, load_dbc(cfg.dbc).db)
     assert pipe.noise_std[-1] == B_FALLBACK_STD
     assert pipe.noise_std[2] == 0.0  # an input without noise is an exact column, as before
+
+
+def test_an_accelerometer_sent_at_25_hz_is_scaled_by_its_hold(tmp_path) -> None:
+    """VehicleDynamics (speed, acceleration) every 40 ms instead of 10: each value holds 4 grid
+    ticks, so its noise counts twice the std in the filtered columns. Without the hold (TLS
+    correcting a quarter of the attenuation) this drive at 3x noise read −3.0 % after 600 s."""
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config()
+    text = Path(cfg.dbc).read_text()
+    slow = text.replace('BA_ "GenMsgCycleTime" BO_ 304 10;', 'BA_ "GenMsgCycleTime" BO_ 304 40;')
+    assert slow != text
+    (tmp_path / "slow.dbc").write_text(slow)
+    db = load_dbc(str(tmp_path / "slow.dbc")).db
+    fast = Pipeline(cfg, load_dbc(cfg.dbc).db)
+    pipe = Pipeline(cfg, db)
+    assert pipe.hold_dbc["acceleration"] == pytest.approx(4.0)
+    assert pipe.noise_std[1] == pytest.approx(2.0 * fast.noise_std[1])  # from the DBC's cycle
+    sim = simulate(cfg, mass_kg=2038, profile="low", duration_s=600, seed=1, noise_scale=3.0, db=db)
+    last = (list(feed_batches(pipe, list(sim.frames))) + pipe.finish())[-1]
+    assert pipe.hold()["acceleration"] == pytest.approx(4.0, rel=0.05)  # measured
+    err = last.mass_kg - 2038.0
+    assert abs(err) <= max(2.0 * last.mass_std_kg, 0.01 * 2038.0) and abs(err) < 0.015 * 2038, last

@@ -175,10 +175,17 @@ def summary(path: str, stats: Any, pipe: Any, est: Any, wall_s: float) -> str:
 
 
 def noise_summary(pipe: Any) -> str:
-    """Measured sensor noise next to the config's ``noise_std`` (a hint for tuning it)."""
+    """Measured sensor noise next to the config's ``noise_std`` (a hint for tuning it), and
+    each signal's hold on the grid where it is above 1 (its noise counts √hold times)."""
     measured = getattr(pipe, "measured_raw_noise", lambda: {})()
+    hold = getattr(pipe, "hold", lambda: {})()
+
+    def held(role: str) -> str:
+        h = hold.get(role, 1.0)
+        return f", held {h:.2g} ticks" if h > 1.05 else ""
+
     parts = [
-        f"{role} {s:.3g} (noise_std {pipe.cfg.noise(role):.3g})"
+        f"{role} {s:.3g} (noise_std {pipe.cfg.noise(role):.3g}{held(role)})"
         for role, s in measured.items()
         if s is not None
     ]

@@ -19,6 +19,19 @@ wide), so the memory is bounded and the result does not depend on how frames are
 enter the histogram only when :meth:`NoiseMeter.advance` passes their timestamp, and the estimator
 asks at the time of its batch's last row. A signal whose median falls below the lowest bin
 (quantised and nearly constant) reports ``None``: the config's value stands.
+
+**Hold.** That σ is per *sample*. The aligner holds each sample until the next one (zero-order
+hold on the 100 Hz grid), so a signal sent every T seconds brings its noise into the filter as
+runs of T·rate equal ticks: below the filter's cutoff its noise power is T·rate times that of
+white noise on the grid, which is what the filter's gain √Σh² assumes. With n_i the number of
+grid ticks that hold the i-th value (0 for a value the grid skips) the factor is
+Σ n_i² / Σ n_i: it counts lost frames, jitter against the grid (a 100 Hz signal whose frames
+straddle the ticks repeats some) and values the sender repeats. :meth:`NoiseMeter.hold`
+measures it from the same frames (runs longer than ``HOLD_MAX_S``, a gap, left out); until it
+has, the DBC's cycle time gives it (:func:`cycle_hold`).
+:func:`column_noise_std` scales each raw std by its square root. Unscaled, an accelerometer sent
+at 25 Hz carries twice the noise std TLS corrects for: on the accuracy benchmark's low-dynamics
+drives at 3× noise, the mass read 2–4 % low.
 """
 
 from __future__ import annotations
@@ -43,6 +56,19 @@ DECADES = (3, 3)
 BINS_PER_DECADE = 115  # 2 % per bin
 #: A std is reported only after this many second differences.
 MIN_SAMPLES = 2000
+#: Intervals between a signal's changes longer than this are not a hold (standing still, a gap).
+HOLD_MAX_S = 0.5
+#: A hold factor is reported only after this many intervals.
+MIN_HOLD_INTERVALS = 200
+#: Above this share of frames repeating the value before them the sender holds the value
+#: (:meth:`NoiseMeter.hold`).
+SENDER_HOLD_REPEATS = 0.4
+
+
+def cycle_hold(cycle_s: float, rate_hz: float) -> float:
+    """The hold factor (module doc) of a signal sent every ``cycle_s`` on a ``rate_hz`` grid,
+    without jitter or losses: ``cycle_s·rate_hz``, at least 1."""
+    return max(1.0, cycle_s * rate_hz)
 
 
 def second_differences(prev: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +93,10 @@ def second_differences(prev: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.
 class NoiseMeter:
     """Online robust white-noise std of a few signals (see module doc); state is plain arrays."""
 
-    def __init__(self, nominal: Sequence[float], min_samples: int = MIN_SAMPLES) -> None:
+    def __init__(
+        self, nominal: Sequence[float], min_samples: int = MIN_SAMPLES, rate_hz: float = 100.0
+    ) -> None:
+        self.rate = float(rate_hz)  #: the grid's (for the hold)
         self.nominal = np.array([float(s) for s in nominal])
         if not np.all(np.isfinite(self.nominal) & (self.nominal > 0)):
             raise ValueError(f"nominal noise stds must be > 0, got {list(nominal)}")
@@ -78,6 +107,14 @@ class NoiseMeter:
         self.counts = np.zeros((n, len(self._exp) + 1), np.int64)  # [below, bins..., above]
         self._prev = [np.empty(0) for _ in range(n)]
         self._pend: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
+        # the hold: per signal Σ n_i, Σ n_i², number of runs (n_i: grid ticks holding a value)
+        # per signal and kind (runs of its frames, runs of its changes, repeated values): Σ v,
+        # Σ v², count (v: ticks per run, or 1 for a frame that repeats the value before it)
+        self.hold_sums = np.zeros((n, 3, 3))
+        self._last_frame = np.full(n, np.nan)  # the chain's last frame, change and value
+        self._last_change = np.full(n, np.nan)
+        self._last_value = np.full(n, np.nan)
+        self._pend_hold: list[list[tuple[np.ndarray, int, np.ndarray]]] = [[] for _ in range(n)]
 
     def add(self, j: int, ts: np.ndarray, x: np.ndarray) -> None:
         """New samples (time order) of signal ``j``; NaN (not decoded) breaks the chain."""
@@ -93,14 +130,42 @@ class NoiseMeter:
                 start = i + 1
             self.add(j, ts[start:], x[start:])
             return
+        ts = np.asarray(ts, dtype=float)
         d, self._prev[j] = second_differences(self._prev[j], x)
         ok = np.isfinite(d)
         if ok.any():
-            self._pend[j].append((np.asarray(ts, dtype=float)[ok], np.abs(d[ok])))
+            self._pend[j].append((ts[ok], np.abs(d[ok])))
+        self._add_changes(j, ts, x)
+
+    def _add_changes(self, j: int, ts: np.ndarray, x: np.ndarray) -> None:
+        """The runs of grid ticks of signal ``j``'s frames and of its changes, and which frames
+        repeat the value before them (for :meth:`hold`), pending."""
+        prev_x = np.concatenate([[self._last_value[j]], x[:-1]])
+        pairs = np.isfinite(prev_x)
+        self._pend_hold[j].append((ts[pairs], 2, (x == prev_x)[pairs].astype(float)))
+        self._last_value[j] = x[-1]
+        self._pend_runs(j, 0, self._last_frame[j], ts)
+        self._last_frame[j] = ts[-1]
+        changed = x != prev_x  # NaN (a new chain) compares unequal: its first sample counts
+        if changed.any():
+            self._pend_runs(j, 1, self._last_change[j], ts[changed])
+            self._last_change[j] = ts[changed][-1]
+
+    def _pend_runs(self, j: int, kind: int, t_before: float, ts: np.ndarray) -> None:
+        t = np.concatenate([[t_before], ts])
+        # ticks k with t_i <= k/rate < t_(i+1) hold the value of t_i (the aligner's rule)
+        with np.errstate(invalid="ignore"):
+            runs = np.diff(np.ceil(t * self.rate - 1e-9))
+            keep = np.isfinite(runs) & (np.diff(t) <= HOLD_MAX_S)
+        if keep.any():
+            self._pend_hold[j].append((ts[keep], kind, runs[keep]))
 
     def break_chain(self) -> None:
         """A gap in the data: the next samples start new chains (pending ones still count)."""
         self._prev = [np.empty(0) for _ in self._prev]
+        self._last_frame[:] = np.nan
+        self._last_change[:] = np.nan
+        self._last_value[:] = np.nan
 
     def advance(self, t: float) -> None:
         """Count every pending difference with timestamp ``<= t`` into the histograms."""
@@ -116,6 +181,27 @@ class NoiseMeter:
                 else:
                     keep.append((ts, ad))
             self._pend[j] = keep
+        for j, pend_h in enumerate(self._pend_hold):
+            keep_h: list[tuple[np.ndarray, int, np.ndarray]] = []
+            for ts, kind, v in pend_h:
+                now = ts <= t
+                if now.any():
+                    self.hold_sums[j, kind] += (v[now].sum(), (v[now] ** 2).sum(), now.sum())
+                if not now.all():
+                    keep_h.append((ts[~now], kind, v[~now]))
+            self._pend_hold[j] = keep_h
+
+    def hold(self, j: int) -> float | None:
+        """Signal ``j``'s zero-order-hold factor Σ n_i² / Σ n_i on the grid (module doc), or None
+        before ``MIN_HOLD_INTERVALS`` runs. The runs are the frames', or the changes' when most
+        frames repeat the value before them (a sender refreshing it less often than it sends the
+        frame); a few repeats are a quantised value drawn twice, each frame still new noise."""
+        repeats, _, pairs = self.hold_sums[j, 2]
+        kind = 1 if pairs and repeats / pairs > SENDER_HOLD_REPEATS else 0
+        ticks, ticks2, n = self.hold_sums[j, kind]
+        if n < MIN_HOLD_INTERVALS or ticks <= 0:
+            return None
+        return float(ticks2 / ticks)
 
     def _count(self, j: int, ad: np.ndarray) -> None:
         with np.errstate(divide="ignore"):
@@ -156,7 +242,10 @@ MEASURED_NOISE_ROLES = (
 
 
 def column_noise_std(
-    cfg: Config, gains: tuple[float, float], raw: dict[str, float] | None = None
+    cfg: Config,
+    gains: tuple[float, float],
+    raw: dict[str, float] | None = None,
+    hold: dict[str, float] | None = None,
 ) -> list[float]:
     """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact; with the wind
     model, :func:`canmass.core.regress.wind_on`, A has its two columns before B, then the
@@ -165,7 +254,9 @@ def column_noise_std(
     Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
     force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
     and scaled by the filter's ``gains``: the white-noise gain √Σh² and that of the difference
-    quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gains`. TLS needs a
+    quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gains`. ``hold[role]``
+    (default 1) is the role's zero-order-hold factor (module doc, :func:`hold_factor`): its raw
+    std counts √hold times on the grid. TLS needs a
     positive std on ``B``: a config whose force signals have no noise gets ``B_FALLBACK_STD``.
     """
     veh = cfg.vehicle
@@ -173,9 +264,10 @@ def column_noise_std(
     env = cfg.environment
     rho = float(air_density(env.air_pressure_pa, env.air_temperature_k))
     given = raw or {}
+    held = hold or {}
 
     def noise(role: str) -> float:
-        return given.get(role, cfg.noise(role))
+        return given.get(role, cfg.noise(role)) * math.sqrt(held.get(role, 1.0))
 
     s_v = noise("vehicle_speed")
     s_acc = noise("acceleration") * gain

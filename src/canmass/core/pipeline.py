@@ -31,7 +31,7 @@ from canmass.core import timing
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
-from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std
+from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std, cycle_hold
 from canmass.core.regress import (
     CH,
     EV_BRAKE,
@@ -243,12 +243,27 @@ class Pipeline:
 
         self.sos = lowpass.design(cfg.filter, self.rate)
         self._gains = lowpass.noise_gains(self.sos, self.rate)
-        self.noise_std = column_noise_std(cfg, self._gains)
+        # the zero-order hold of each noisy role's samples on the grid, from its message's DBC
+        # cycle time until the meter has measured it (canmass.core.noise, "Hold")
+        self.hold_dbc: dict[str, float] = {}
+        for role in MEASURED_NOISE_ROLES:
+            col = self._col.get((role, 0))
+            cyc = next(
+                (
+                    sl.plan.cycle_time_s
+                    for sl in self._slots.values()
+                    if col is not None and col in groups[sl.group]
+                ),
+                None,
+            )
+            if cyc:
+                self.hold_dbc[role] = cycle_hold(cyc, self.rate)
+        self.noise_std = column_noise_std(cfg, self._gains, hold=self.hold_dbc)
         # online noise measurement: (slot id, value column) -> meter index, per measured role
         self._noise_roles = [
             r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col and cfg.noise(r) > 0
         ]
-        self.noise = NoiseMeter([cfg.noise(r) for r in self._noise_roles])
+        self.noise = NoiseMeter([cfg.noise(r) for r in self._noise_roles], rate_hz=self.rate)
         self._noise_taps: dict[int, list[tuple[int, int]]] = {}
         for jm, role in enumerate(self._noise_roles):
             col = self._col[(role, 0)]
@@ -483,11 +498,23 @@ class Pipeline:
         """Column noise stds with the raw stds measured up to data time ``t`` (None: none yet)."""
         self.noise.advance(t)
         raw = {role: s for role, s in self.measured_raw_noise().items() if s is not None}
-        return column_noise_std(self.cfg, self._gains, raw) if raw else None
+        if not raw:
+            return None
+        return column_noise_std(self.cfg, self._gains, raw, self.hold())
 
     def measured_raw_noise(self) -> dict[str, float | None]:
         """The raw noise std measured so far per measured role (None: not enough samples)."""
         return {role: self.noise.std(jm) for jm, role in enumerate(self._noise_roles)}
+
+    def hold(self) -> dict[str, float]:
+        """Each noisy role's zero-order-hold factor: measured where the meter has it, else from
+        the DBC cycle time (roles with neither: 1)."""
+        out = dict(self.hold_dbc)
+        for jm, role in enumerate(self._noise_roles):
+            h = self.noise.hold(jm)
+            if h is not None:
+                out[role] = h
+        return out
 
     def message_stats(self) -> dict[str, dict[str, float]]:
         """Per configured message: frames seen, short/out-of-range/failed counts, rate (Hz)."""
@@ -626,7 +653,7 @@ class Pipeline:
             ts_al = blk.ts - slot.delay if slot.delay else blk.ts
             add_group_samples(self._align, slot.group, ts_al, vals)
             for c_val, jm in self._noise_taps.get(slot.plan.frame_id, ()):
-                self.noise.add(jm, blk.ts, vals[:, c_val])
+                self.noise.add(jm, ts_al, vals[:, c_val])  # the grid's time: the hold's phase
         self._pending = 0
 
     def _advance(self, k_end: int) -> None:
