@@ -1336,8 +1336,8 @@ class RlsMassEstimator(MassEstimator):
 
 def default_noise_std(cfg: Config) -> tuple[float, ...]:
     """Filtered noise stds of the columns of ``[A B]`` from a config: the configured raw stds
-    through the configured filter (:func:`canmass.core.noise.column_noise_std`, the pipeline's
-    own starting values)."""
+    through the configured filter (:func:`canmass.core.noise.column_noise_std`); the pipeline's
+    own starting values also count each signal's hold from its message's DBC cycle time."""
     from canmass.core import filter as lowpass
     from canmass.core.noise import column_noise_std
 
