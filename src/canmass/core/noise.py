@@ -56,9 +56,9 @@ DECADES = (3, 3)
 BINS_PER_DECADE = 115  # 2 % per bin
 #: A std is reported only after this many second differences.
 MIN_SAMPLES = 2000
-#: Intervals between a signal's changes longer than this are not a hold (standing still, a gap).
+#: Runs longer than this are not a hold (a gap; for the changes' runs also standing still).
 HOLD_MAX_S = 0.5
-#: A hold factor is reported only after this many intervals.
+#: A hold factor is reported only after this many runs.
 MIN_HOLD_INTERVALS = 200
 #: Above this share of frames repeating the value before them the sender holds the value
 #: (:meth:`NoiseMeter.hold`).
@@ -107,7 +107,6 @@ class NoiseMeter:
         self.counts = np.zeros((n, len(self._exp) + 1), np.int64)  # [below, bins..., above]
         self._prev = [np.empty(0) for _ in range(n)]
         self._pend: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
-        # the hold: per signal Σ n_i, Σ n_i², number of runs (n_i: grid ticks holding a value)
         # per signal and kind (runs of its frames, runs of its changes, repeated values): Σ v,
         # Σ v², count (v: ticks per run, or 1 for a frame that repeats the value before it)
         self.hold_sums = np.zeros((n, 3, 3))
@@ -255,7 +254,7 @@ def column_noise_std(
     force model at a nominal operating point (v = 20 m/s, 2500 rpm, 100 N·m, the middle gear)
     and scaled by the filter's ``gains``: the white-noise gain √Σh² and that of the difference
     quotient (the a_x in ``m_rot·a_x``), :func:`canmass.core.filter.noise_gains`. ``hold[role]``
-    (default 1) is the role's zero-order-hold factor (module doc, :func:`hold_factor`): its raw
+    (default 1) is the role's zero-order-hold factor (module doc, :meth:`NoiseMeter.hold`): its raw
     std counts √hold times on the grid. TLS needs a
     positive std on ``B``: a config whose force signals have no noise gets ``B_FALLBACK_STD``.
     """
