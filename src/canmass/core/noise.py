@@ -113,7 +113,9 @@ class NoiseMeter:
         self._last_frame = np.full(n, np.nan)  # the chain's last frame, change and value
         self._last_change = np.full(n, np.nan)
         self._last_value = np.full(n, np.nan)
-        self._pend_hold: list[list[tuple[np.ndarray, int, np.ndarray]]] = [[] for _ in range(n)]
+        self._pend_hold: list[list[list[tuple[np.ndarray, np.ndarray]]]] = [
+            [[], [], []] for _ in range(n)
+        ]
 
     def add(self, j: int, ts: np.ndarray, x: np.ndarray) -> None:
         """New samples (time order) of signal ``j``; NaN (not decoded) breaks the chain."""
@@ -141,7 +143,7 @@ class NoiseMeter:
         repeat the value before them (for :meth:`hold`), pending."""
         prev_x = np.concatenate([[self._last_value[j]], x[:-1]])
         pairs = np.isfinite(prev_x)
-        self._pend_hold[j].append((ts[pairs], 2, (x == prev_x)[pairs].astype(float)))
+        self._pend_hold[j][2].append((ts[pairs], (x == prev_x)[pairs].astype(float)))
         self._last_value[j] = x[-1]
         self._pend_runs(j, 0, self._last_frame[j], ts)
         self._last_frame[j] = ts[-1]
@@ -157,7 +159,7 @@ class NoiseMeter:
             runs = np.diff(np.ceil(t * self.rate - 1e-9))
             keep = np.isfinite(runs) & (np.diff(t) <= HOLD_MAX_S)
         if keep.any():
-            self._pend_hold[j].append((ts[keep], kind, runs[keep]))
+            self._pend_hold[j][kind].append((ts[keep], runs[keep]))
 
     def break_chain(self) -> None:
         """A gap in the data: the next samples start new chains (pending ones still count)."""
@@ -167,28 +169,13 @@ class NoiseMeter:
         self._last_value[:] = np.nan
 
     def advance(self, t: float) -> None:
-        """Count every pending difference with timestamp ``<= t`` into the histograms."""
-        for j, pend in enumerate(self._pend):
-            keep: list[tuple[np.ndarray, np.ndarray]] = []
-            for ts, ad in pend:
-                now = ts <= t
-                if now.all():
-                    self._count(j, ad)
-                elif now.any():
-                    self._count(j, ad[now])
-                    keep.append((ts[~now], ad[~now]))
-                else:
-                    keep.append((ts, ad))
-            self._pend[j] = keep
-        for j, pend_h in enumerate(self._pend_hold):
-            keep_h: list[tuple[np.ndarray, int, np.ndarray]] = []
-            for ts, kind, v in pend_h:
-                now = ts <= t
-                if now.any():
-                    self.hold_sums[j, kind] += (v[now].sum(), (v[now] ** 2).sum(), now.sum())
-                if not now.all():
-                    keep_h.append((ts[~now], kind, v[~now]))
-            self._pend_hold[j] = keep_h
+        """Count every pending difference (and hold run) with timestamp ``<= t``."""
+        for j in range(len(self._pend)):
+            for ad in _take_due(self._pend[j], t):
+                self._count(j, ad)
+            for kind, pend in enumerate(self._pend_hold[j]):
+                for v in _take_due(pend, t):
+                    self.hold_sums[j, kind] += (v.sum(), (v**2).sum(), len(v))
 
     def hold(self, j: int) -> float | None:
         """Signal ``j``'s zero-order-hold factor Σ n_i² / Σ n_i on the grid (module doc), or None
@@ -226,6 +213,24 @@ class NoiseMeter:
         frac = (half - below) / c[i] if c[i] else 0.5
         e = self._exp[i - 1] + frac * (self._exp[i] - self._exp[i - 1])
         return float(MAD_TO_SIGMA * self.nominal[j] * 10.0**e)
+
+
+def _take_due(pend: list[tuple[np.ndarray, np.ndarray]], t: float) -> list[np.ndarray]:
+    """The values of the pending ``(timestamps, values)`` blocks at timestamps ``<= t``; the
+    rest stays in ``pend`` (changed in place)."""
+    due: list[np.ndarray] = []
+    keep: list[tuple[np.ndarray, np.ndarray]] = []
+    for ts, v in pend:
+        now = ts <= t
+        if now.all():
+            due.append(v)
+        elif now.any():
+            due.append(v[now])
+            keep.append((ts[~now], v[~now]))
+        else:
+            keep.append((ts, v))
+    pend[:] = keep
+    return due
 
 
 #: Roles whose raw noise std the pipeline measures with a :class:`NoiseMeter`; it replaces the

@@ -243,34 +243,25 @@ class Pipeline:
 
         self.sos = lowpass.design(cfg.filter, self.rate)
         self._gains = lowpass.noise_gains(self.sos, self.rate)
-        # the zero-order hold of each noisy role's samples on the grid, from its message's DBC
-        # cycle time until the meter has measured it (canmass.core.noise, "Hold")
-        self.hold_dbc: dict[str, float] = {}
-        for role in MEASURED_NOISE_ROLES:
-            col = self._col.get((role, 0))
-            cyc = next(
-                (
-                    sl.plan.cycle_time_s
-                    for sl in self._slots.values()
-                    if col is not None and col in groups[sl.group]
-                ),
-                None,
-            )
-            if cyc:
-                self.hold_dbc[role] = cycle_hold(cyc, self.rate)
-        self.noise_std = column_noise_std(cfg, self._gains, hold=self.hold_dbc)
         # online noise measurement: (slot id, value column) -> meter index, per measured role
         self._noise_roles = [
             r for r in MEASURED_NOISE_ROLES if (r, 0) in self._col and cfg.noise(r) > 0
         ]
         self.noise = NoiseMeter([cfg.noise(r) for r in self._noise_roles], rate_hz=self.rate)
         self._noise_taps: dict[int, list[tuple[int, int]]] = {}
+        # the zero-order hold of each noisy role's samples on the grid, from its message's DBC
+        # cycle time until the meter has measured it (canmass.core.noise, "Hold"); a role
+        # without noise needs none
+        self.hold_dbc: dict[str, float] = {}
         for jm, role in enumerate(self._noise_roles):
             col = self._col[(role, 0)]
             for fid, sl in self._slots.items():
                 members = groups[sl.group]  # the aligner columns of the slot's decoded values
                 if col in members:
                     self._noise_taps.setdefault(fid, []).append((members.index(col), jm))
+                    if sl.plan.cycle_time_s:
+                        self.hold_dbc[role] = cycle_hold(sl.plan.cycle_time_s, self.rate)
+        self.noise_std = column_noise_std(cfg, self._gains, hold=self.hold_dbc)
         self._regress = Regressor(cfg)
         self._rstate = RegressState()
         self._fstate = lowpass.FilterState(self.sos, 9)
