@@ -208,6 +208,15 @@ def default_doc() -> dict:
     return doc
 
 
+def edited_dbc(tmp_path, old: str, new: str, name: str = "edited.dbc"):
+    """A copy of the bundled DBC with ``old`` (which must be in it) replaced; return its path."""
+    text = (ROOT / "dbc" / "canmass.dbc").read_text()
+    assert old in text
+    p = tmp_path / name
+    p.write_text(text.replace(old, new))
+    return p
+
+
 def write_config(tmp_path, doc: dict, name: str = "cfg.yaml"):
     """Write a config document; return its path."""
     import yaml

@@ -14,7 +14,7 @@ from canmass.config import load_config
 from canmass.core.decode import bind, decode_block
 from canmass.core.pipeline import Pipeline
 from canmass.dbc import load_dbc
-from chain_synth import ROOT, OlsStandIn, default_doc, write_config
+from chain_synth import ROOT, OlsStandIn, default_doc, edited_dbc, write_config
 
 REAL = ROOT / "tests" / "data" / "real"
 RAV4_LOG = REAL / "rav4_seg40_bus0.candump.log"
@@ -222,9 +222,7 @@ def test_bind_reports_each_problem_as_file_key_reason(tmp_path, default, edit, k
 
 def _doc_with_edited_dbc(tmp_path, old: str, new: str) -> dict:
     """The default config, pointing at a copy of the bundled DBC with ``old`` replaced."""
-    dbc = (ROOT / "dbc" / "canmass.dbc").read_text()
-    assert old in dbc
-    (tmp_path / "x.dbc").write_text(dbc.replace(old, new))
+    edited_dbc(tmp_path, old, new, "x.dbc")
     doc = default_doc()
     doc["dbc"] = "x.dbc"
     return doc

@@ -15,7 +15,15 @@ from canmass.core.pipeline import Pipeline, feed_batches
 from canmass.core.types import Status
 from canmass.dbc import load_dbc
 from canmass.shell.vehicle import open_pipeline
-from chain_synth import ROOT, Drive, OlsStandIn, default_doc, frames, simulate, write_config
+from chain_synth import (
+    Drive,
+    OlsStandIn,
+    default_doc,
+    edited_dbc,
+    frames,
+    simulate,
+    write_config,
+)
 
 
 @pytest.fixture(scope="module")
@@ -247,10 +255,8 @@ def test_a_state_is_refused_when_the_rows_model_changed(default, drive, tmp_path
     # the DBC's factor of a signal is part of it too
     from canmass.dbc import load_dbc
 
-    text = (ROOT / "dbc" / "canmass.dbc").read_text()
-    edited = tmp_path / "edited.dbc"
-    edited.write_text(
-        text.replace("LongAccel : 16|16@1- (0.001,0)", "LongAccel : 16|16@1- (0.002,0)")
+    edited = edited_dbc(
+        tmp_path, "LongAccel : 16|16@1- (0.001,0)", "LongAccel : 16|16@1- (0.002,0)"
     )
     with pytest.raises(ValueError, match=r"other settings of signals\.acceleration$"):
         Pipeline(cfg, load_dbc(str(edited)).db).load_state(state)

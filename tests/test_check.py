@@ -10,7 +10,16 @@ import pytest
 from canmass.cli import main
 from canmass.config import load_config
 from canmass.dbc import load_dbc
-from chain_synth import ROOT, Drive, default_doc, frames, simulate, write_candump, write_config
+from chain_synth import (
+    ROOT,
+    Drive,
+    default_doc,
+    edited_dbc,
+    frames,
+    simulate,
+    write_candump,
+    write_config,
+)
 
 RAV4_LOG = ROOT / "tests" / "data" / "real" / "rav4_seg40_bus0.candump.log"
 RAV4_DBC = ROOT / "tests" / "data" / "real" / "toyota_new_mc_pt_generated.dbc"
@@ -31,10 +40,7 @@ def test_default_config_is_clean(capsys) -> None:
 
 
 def _dbc_variant(tmp_path: Path, old: str, new: str) -> str:
-    text = (ROOT / "dbc" / "canmass.dbc").read_text()
-    assert old in text
-    (tmp_path / "v.dbc").write_text(text.replace(old, new))
-    return "v.dbc"
+    return edited_dbc(tmp_path, old, new, "v.dbc").name
 
 
 @pytest.mark.parametrize(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -237,13 +235,13 @@ def test_an_accelerometer_sent_at_25_hz_is_scaled_by_its_hold(tmp_path) -> None:
     from canmass.core.pipeline import Pipeline, feed_batches
     from canmass.dbc import load_dbc
     from canmass.sim import simulate
+    from chain_synth import edited_dbc
 
     cfg = load_config()
-    text = Path(cfg.dbc).read_text()
-    slow = text.replace('BA_ "GenMsgCycleTime" BO_ 304 10;', 'BA_ "GenMsgCycleTime" BO_ 304 40;')
-    assert slow != text
-    (tmp_path / "slow.dbc").write_text(slow)
-    db = load_dbc(str(tmp_path / "slow.dbc")).db
+    slow = edited_dbc(
+        tmp_path, 'BA_ "GenMsgCycleTime" BO_ 304 10;', 'BA_ "GenMsgCycleTime" BO_ 304 40;'
+    )
+    db = load_dbc(str(slow)).db
     fast = Pipeline(cfg, load_dbc(cfg.dbc).db)
     pipe = Pipeline(cfg, db)
     assert pipe.hold_dbc["acceleration"] == pytest.approx(4.0)
