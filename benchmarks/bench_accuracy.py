@@ -264,6 +264,44 @@ def lc_table(runs: list[RunResult]) -> str:
     return "\n".join(lines)
 
 
+def misses(runs: list[RunResult], t_from: float = 300.0, band: float = 1.0) -> list[str]:
+    """What the estimator said of itself where it was off by more than ``band`` % after
+    ``t_from``: per run that misses, its worst report (time, error, σ, status, whether ±2σ holds
+    the truth); then over all runs how many such reports were VALID and how many of those held
+    the truth within ±2σ (the honesty of the uncertainty exactly where the goal is missed)."""
+    out = []
+    n_out = n_all = n_valid = n_inside = 0
+    for r in sorted(runs, key=lambda r: (r.task.profile, r.task.noise, r.task.mass, r.task.seed)):
+        idx = [i for i, t in enumerate(r.t) if t >= t_from]
+        n_all += len(idx)
+        off = [i for i in idx if abs(r.err[i]) > band]
+        n_out += len(off)
+        n_valid += sum(r.status[i] == "VALID" for i in off)
+        n_inside += sum(r.status[i] == "VALID" and r.inside[i] for i in off)
+        if off:
+            i = max(off, key=lambda i: abs(r.err[i]))
+            out.append(
+                f"  {r.task.mass:.0f} {r.task.profile}/{r.task.noise:g}/s{r.task.seed}:"
+                f" worst {r.err[i]:+.2f} % at {r.t[i]:.0f} s, σ {r.std_pct[i]:.2f} %"
+                f" ({abs(r.err[i]) / r.std_pct[i]:.1f}σ), {r.status[i]},"
+                f" {len(off)} reports beyond {band:g} %"
+            )
+    out.append(
+        f"  reports after {t_from:g} s beyond {band:g} %: {n_out} of {n_all}; VALID among them"
+        f" {n_valid}, of which ±2σ holds the truth in {n_inside}"
+    )
+    false_lc = [r for r in runs if r.task.load_change is None and "LOAD_CHANGE" in r.status]
+    out.append(
+        f"  drives without a load change that report LOAD_CHANGE: {len(false_lc)} of {len(runs)}"
+        + "".join(
+            f"; {r.task.mass:.0f} {r.task.profile}/{r.task.noise:g}/s{r.task.seed} from"
+            f" {r.t[r.status.index('LOAD_CHANGE')]:.0f} s"
+            for r in false_lc
+        )
+    )
+    return out
+
+
 def goals(grid: dict[str, list[RunResult]], lc: list[RunResult], wall_s: float) -> list[str]:
     out = []
 
@@ -557,6 +595,9 @@ def main(argv: list[str] | None = None) -> int:
     if lc:
         print("\n== load change +300 kg at 300 s (TLS, noise 1)")
         print(lc_table(sorted(lc, key=lambda r: (r.task.profile, r.task.mass))))
+    if "tls" in grid:
+        print("\n== TLS runs beyond 1 % after 300 s: the worst report and its stated σ")
+        print("\n".join(misses(grid["tls"])))
     print("\n== goals")
     print("\n".join(goals(grid, lc, wall)))
     if args.json:

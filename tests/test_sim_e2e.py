@@ -157,6 +157,34 @@ def test_nearly_noise_free_sensors_raise_no_false_load_change() -> None:
     assert abs(out[-1].mass_kg / 2038.0 - 1.0) <= 0.01, out[-1]
 
 
+def test_a_wrong_early_fit_is_not_reported_as_a_load_change() -> None:
+    """2340 kg, low dynamics, noise 3, seed 7: the first 100 s are mostly engine braking
+    downhill in a head wind, and the fit of those 13 batches reads 2278 ± 16 kg (−2.7 %, 4σ:
+    the std of so few batches is too small). The low-excitation batches after it disagree by
+    more than LOAD_Z σ and, the window test being armed at the start, they were confirmed as a
+    load change at 109 s: the solver restarted on three batches (1500 kg, OUT_OF_RANGE) and the
+    drive reported LOAD_CHANGE to its end. A load change is a change from an *established* mass:
+    the tests now wait for the first VALID since the start or the last restart, and the
+    estimate keeps converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s (measured), −0.1 % at
+    600 s (bench_accuracy)."""
+    from canmass.config import load_config
+    from canmass.core.estimator import Status
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg, mass_kg=2340.0, profile="low", duration_s=240.0, seed=7, noise_scale=3.0, db=db
+    )
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    assert p.estimator.counters["load_changes"] == 0
+    assert not any(e.status in (Status.LOAD_CHANGE, Status.OUT_OF_RANGE) for e in out)
+    assert abs(out[-1].mass_kg / 2340.0 - 1.0) <= 0.03, out[-1]
+
+
 def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:
     """A car whose overrun force is T·i·η/r (a constant efficiency; simulated): with
     ``estimator.overrun_model: constant`` the mass holds the truth within 2σ after 300 s; with

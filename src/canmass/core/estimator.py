@@ -31,7 +31,9 @@ Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E; batches are cu
    and more rows are buffered (the paper's "more data is buffered"), up to
    ``MAX_BUFFER_BATCHES`` batches, after which the oldest rows slide out;
 3. load-change test on the last ``LOAD_WINDOW`` batches (:meth:`MassEstimator._load_test`),
-   armed only after a standstill (:meth:`MassEstimator.note_stop`, ``LOAD_ARM_BATCHES``);
+   armed only after a standstill (:meth:`MassEstimator.note_stop`, ``LOAD_ARM_BATCHES``), and
+   only once the mass is *established* (VALID since the start or the last restart): before
+   that, the std of the few batches is too small to call a disagreement a change;
 4. a second, *running* band against the converged solution (:meth:`MassEstimator._feed_banded`);
 5. the incremental update (eq. 5–10) of the solver. Each row enters the solver at most once, so
    the running solution equals batch TLS on all accepted rows (the paper's overlapping sliding
@@ -144,7 +146,8 @@ LOAD_TRIM = 2
 LOAD_Z_TRIM = 3.0
 #: Running band (second outlier stage) half-width in robust sigmas of the running residual.
 RUN_BAND_SIGMA = 3.0
-#: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE);
+#: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE,
+#: once the mass is established, like the window test);
 #: without a standstill since the last restart ``RUN_REJECT_RESTART_MOVING`` are needed.
 RUN_REJECT_RESTART = 6
 RUN_REJECT_RESTART_MOVING = 24
@@ -774,6 +777,9 @@ class MassEstimator:
         self._alarm = 0
         self._alarm_sign = 0.0
         self._run_rejects = 0
+        #: VALID reached since this (re)start: only then can the load-change tests tell a
+        #: change from an early fit the few batches' std does not cover
+        self._established = False
 
     def _default_mass(self) -> float:
         if self.mass_prior_kg is not None:
@@ -1049,7 +1055,7 @@ class MassEstimator:
             return
         x = self._band_solution(sol[0])
         self._armed = max(0, self._armed - 1)
-        if self.settings.load_change:
+        if self.settings.load_change and self._established:
             self._window.append((t, a, b))
             if len(self._window) > LOAD_WINDOW:
                 del self._window[0]
@@ -1098,7 +1104,7 @@ class MassEstimator:
                 self._push_sig(sig_b)
                 self._run_rejects += 1
                 need = RUN_REJECT_RESTART if self._armed > 0 else RUN_REJECT_RESTART_MOVING
-                if self.settings.load_change and self._run_rejects >= need:
+                if self.settings.load_change and self._established and self._run_rejects >= need:
                     # the data no longer fit the running solution: a change the window test
                     # could not confirm (too little excitation); restart rather than stall
                     g, m2, _ = self._window_scores(x)
@@ -1148,6 +1154,7 @@ class MassEstimator:
         )
         if self._valid:
             self._load_change = False
+            self._established = True
             self._status = Status.VALID
         elif self._load_change:
             self._status = Status.LOAD_CHANGE
@@ -1201,6 +1208,7 @@ class MassEstimator:
             "stop_t": self._stop_t if math.isfinite(self._stop_t) else None,
             "load_change": self._load_change,
             "valid": self._valid,
+            "established": self._established,
             "wind_used": self._wind_used,
             "overrun": self._overrun,
             "xo_value": self._xo_value,
@@ -1269,6 +1277,7 @@ class MassEstimator:
             obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
+            obj._established = bool(d.get("established", obj._valid))
             obj._wind_used = bool(d.get("wind_used", False))
             obj._overrun = str(d["overrun"])
             if obj._overrun not in OVERRUN_MODELS:
