@@ -334,11 +334,12 @@ def goals(grid: dict[str, list[RunResult]], lc: list[RunResult], wall_s: float) 
         return statistics.fmean(vals) if vals else math.nan
 
     mt, mr = mean_low3("tls"), mean_low3("rls")
-    line(
-        mt < mr,
-        f"low dynamics, noise 3, mean |error| after 200 s: TLS {mt:.2f} % vs RLS {mr:.2f} %"
-        " (goal TLS < RLS)",
-    )
+    if math.isfinite(mt) or math.isfinite(mr):  # only when the grid has low/3 runs
+        line(
+            mt < mr,
+            f"low dynamics, noise 3, mean |error| after 200 s: TLS {mt:.2f} % vs RLS {mr:.2f} %"
+            " (goal TLS < RLS)",
+        )
     if lc:
         ok_runs = 0
         for r in lc:
@@ -514,7 +515,12 @@ def main(argv: list[str] | None = None) -> int:
         help="the estimator's estimator.overrun_model (default: the config's, learn)",
     )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
-    ap.add_argument("--profile", action="append", choices=PROFILES, help="profiles (both)")
+    ap.add_argument(
+        "--profile",
+        action="append",
+        choices=("low", "high", "urban", "highway"),
+        help="profiles (low and high, the issue's grid; urban and highway for a wider look)",
+    )
     ap.add_argument(
         "--attribute",
         action="store_true",
