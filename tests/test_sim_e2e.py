@@ -164,8 +164,8 @@ def test_a_wrong_early_fit_is_not_reported_as_a_load_change() -> None:
     more than LOAD_Z σ and, the window test being armed at the start, they were confirmed as a
     load change at 109 s: the solver restarted on three batches (1500 kg, OUT_OF_RANGE) and the
     drive reported LOAD_CHANGE to its end. A load change is a change from an *established* mass:
-    the tests now wait for the first VALID since the start or the last restart, and the
-    estimate keeps converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s (measured), −0.1 % at
+    the tests now wait for VALID or as many batches as VALID needs (15), and the estimate keeps
+    converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s (measured), −0.1 % at
     600 s (bench_accuracy)."""
     from canmass.config import load_config
     from canmass.core.estimator import Status
@@ -183,6 +183,40 @@ def test_a_wrong_early_fit_is_not_reported_as_a_load_change() -> None:
     assert p.estimator.counters["load_changes"] == 0
     assert not any(e.status in (Status.LOAD_CHANGE, Status.OUT_OF_RANGE) for e in out)
     assert abs(out[-1].mass_kg / 2340.0 - 1.0) <= 0.03, out[-1]
+
+
+def test_a_load_change_on_the_highway_is_found_in_the_batches_since_the_stop() -> None:
+    """+300 kg at 300 s on a highway drive at noise 3 (seed 101): after the stop the cruising
+    offers little excitation, and the last six batches (30 s) showed +250 kg at only 3.2-4σ, so
+    the change was never confirmed and the drive ended at −10 %. Armed by the stop, the test
+    now takes all batches since it (up to LOAD_ARM_BATCHES): flagged at 380 s, and within 1 %
+    of the new mass at 600 s (measured −0.46 %)."""
+    from canmass.config import load_config
+    from canmass.core.estimator import Status
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+    from canmass.sim.scenario import mass_at
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg,
+        mass_kg=2038.0,
+        profile="highway",
+        duration_s=600.0,
+        seed=101,
+        noise_scale=3.0,
+        load_changes=[(300.0, 2338.0)],
+        db=db,
+    )
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    t0 = float(res.truth["t0"])
+    assert mass_at(res.truth, 600.0) == 2338.0
+    flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
+    assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
+    assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
 
 
 def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:

@@ -30,10 +30,10 @@ Per batch of ``batch_s·rows_hz`` rows (the paper's buffer, IV-E; batches are cu
    threshold ``excitation_max``, default ``DEFAULT_EXCITATION_MAX``); a batch that fails is kept
    and more rows are buffered (the paper's "more data is buffered"), up to
    ``MAX_BUFFER_BATCHES`` batches, after which the oldest rows slide out;
-3. load-change test on the last ``LOAD_WINDOW`` batches (:meth:`MassEstimator._load_test`),
-   armed only after a standstill (:meth:`MassEstimator.note_stop`, ``LOAD_ARM_BATCHES``), and
-   only once the mass is *established* (VALID since the start or the last restart): before
-   that, the std of the few batches is too small to call a disagreement a change;
+3. load-change test (:meth:`MassEstimator._load_test`) of the batches since a standstill
+   (:meth:`MassEstimator.note_stop`), up to ``LOAD_ARM_BATCHES`` of them, or, disarmed, of the
+   last ``LOAD_WINDOW``; only once there is a mass to change from
+   (:meth:`MassEstimator._load_testable`);
 4. a second, *running* band against the converged solution (:meth:`MassEstimator._feed_banded`);
 5. the incremental update (eq. 5–10) of the solver. Each row enters the solver at most once, so
    the running solution equals batch TLS on all accepted rows (the paper's overlapping sliding
@@ -147,7 +147,7 @@ LOAD_Z_TRIM = 3.0
 #: Running band (second outlier stage) half-width in robust sigmas of the running residual.
 RUN_BAND_SIGMA = 3.0
 #: This many consecutive batches rejected by the running band restart the solver (LOAD_CHANGE,
-#: once the mass is established, like the window test);
+#: once there is a mass to change from, like the window test);
 #: without a standstill since the last restart ``RUN_REJECT_RESTART_MOVING`` are needed.
 RUN_REJECT_RESTART = 6
 RUN_REJECT_RESTART_MOVING = 24
@@ -156,7 +156,9 @@ RUN_REJECT_RESTART_MOVING = 24
 #: after a restore and at the start; while driving, a stretch of wind or a long curve shows as
 #: a 3 % offset of a 30 s window often enough to cost a false restart on low-dynamics drives.
 #: Disarmed, a change (a stop the gate missed) needs ``LOAD_PERSIST_MOVING`` consecutive
-#: candidate batches instead of ``LOAD_PERSIST``.
+#: candidate batches instead of ``LOAD_PERSIST``. Armed, the test's window holds the batches
+#: since the stop (up to this many): the change point is known, and on cruising (highway)
+#: LOAD_WINDOW batches carry too little excitation to show +300 kg at LOAD_Z.
 LOAD_ARM_BATCHES = 24
 LOAD_PERSIST_MOVING = 9
 #: Batch residual scales remembered for the running band, and the minimum before it applies.
@@ -777,8 +779,7 @@ class MassEstimator:
         self._alarm = 0
         self._alarm_sign = 0.0
         self._run_rejects = 0
-        #: VALID reached since this (re)start: only then can the load-change tests tell a
-        #: change from an early fit the few batches' std does not cover
+        #: VALID reached since this (re)start (see :meth:`_load_testable`)
         self._established = False
 
     def _default_mass(self) -> float:
@@ -860,6 +861,8 @@ class MassEstimator:
             if std is not None:
                 self.set_noise_std(std)
         if self._stop_t > -math.inf and t[-1] > self._stop_t:
+            if self._armed == 0 and not self._held:
+                self._window = []  # the test compares the batches since the stop
             self._armed = LOAD_ARM_BATCHES
             self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
@@ -1055,10 +1058,11 @@ class MassEstimator:
             return
         x = self._band_solution(sol[0])
         self._armed = max(0, self._armed - 1)
-        if self.settings.load_change and self._established:
+        if self.settings.load_change and self._load_testable():
             self._window.append((t, a, b))
-            if len(self._window) > LOAD_WINDOW:
-                del self._window[0]
+            limit = LOAD_ARM_BATCHES if self._armed > 0 else LOAD_WINDOW
+            if len(self._window) > limit:
+                del self._window[: len(self._window) - limit]
             verdict = self._load_test(x)
             if verdict == "restart":
                 return
@@ -1070,6 +1074,15 @@ class MassEstimator:
             self._held = []
         self._feed_banded(a, b, t, x)
         self._refresh()
+
+    def _load_testable(self) -> bool:
+        """Whether there is a mass to test a change against: VALID since the (re)start, or as
+        many batches as VALID needs (``VALID_MIN_BATCHES``, also as effective clusters). With
+        fewer, the running std is too small (it is what makes VALID wait), and an early fit
+        that is still wrong looked like a change."""
+        return self._established or (
+            self.updates >= VALID_MIN_BATCHES and self.stats.effective_clusters >= VALID_MIN_BATCHES
+        )
 
     def _band_solution(self, x: np.ndarray) -> np.ndarray:
         """The solution the load-change test and the running band compare batches with: with
@@ -1104,7 +1117,8 @@ class MassEstimator:
                 self._push_sig(sig_b)
                 self._run_rejects += 1
                 need = RUN_REJECT_RESTART if self._armed > 0 else RUN_REJECT_RESTART_MOVING
-                if self.settings.load_change and self._established and self._run_rejects >= need:
+                testing = self.settings.load_change and self._load_testable()
+                if testing and self._run_rejects >= need:
                     # the data no longer fit the running solution: a change the window test
                     # could not confirm (too little excitation); restart rather than stall
                     g, m2, _ = self._window_scores(x)
