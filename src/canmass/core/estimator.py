@@ -1288,6 +1288,8 @@ class MassEstimator:
             obj._alarm_sign = float(d["alarm_sign"])
             obj._run_rejects = int(d["run_rejects"])
             obj._armed = LOAD_ARM_BATCHES  # parked in between: the load may have changed
+            if not obj._held:
+                obj._window = []  # ... so the test compares the batches since the restore
             obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
