@@ -958,7 +958,8 @@ class MassEstimator:
     def _load_test(self, x: np.ndarray) -> str:
         """Innovation test of the recent window against the running solution ``x``.
 
-        The residual ``e = B − A·x`` of the last ``LOAD_WINDOW`` accepted batches (their own band
+        The residual ``e = B − A·x`` of the window's batches (the last ``LOAD_WINDOW``; armed,
+        those since the standstill, up to ``LOAD_ARM_BATCHES``; their own band
         applied, the running band not; a robust band over the whole window) is regressed on
         ``[g·cos α, a_CAN]`` (the drag kept at the running value): the coefficient of ``a_CAN``
         is the window's mass offset ``Δm``. Its standard deviation is taken from the running
