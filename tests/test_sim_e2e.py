@@ -219,6 +219,39 @@ def test_a_load_change_on_the_highway_is_found_in_the_batches_since_the_stop() -
     assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
 
 
+def test_a_restart_after_a_load_change_leaves_out_the_batch_across_the_stop() -> None:
+    """+300 kg at 300 s, low dynamics, noise 1, seed 101 (the accuracy benchmark's load-change
+    drive): the 5 s batch that spans the stop holds rows of both loads, and the restart seeded
+    on it read low for minutes (−1.49 % at 450 s, within 1 % only from 515 s). Left out, every
+    report from 400 s on is within 1 % of the new mass (measured: from 343 s)."""
+    from canmass.config import load_config
+    from canmass.core.estimator import Status
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg,
+        mass_kg=2038.0,
+        profile="low",
+        duration_s=600.0,
+        seed=101,
+        noise_scale=1.0,
+        load_changes=[(300.0, 2338.0)],
+        db=db,
+    )
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    t0 = float(res.truth["t0"])
+    assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
+    late = [e for e in out if e.t - t0 >= 400.0]
+    assert late
+    worst = max(late, key=lambda e: abs(e.mass_kg / 2338.0 - 1.0))
+    assert abs(worst.mass_kg / 2338.0 - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
+
+
 def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:
     """A car whose overrun force is T·i·η/r (a constant efficiency; simulated): with
     ``estimator.overrun_model: constant`` the mass holds the truth within 2σ after 300 s; with

@@ -160,6 +160,8 @@ RUN_REJECT_RESTART_MOVING = 24
 #: since the stop (up to this many): the change point is known, and on cruising (highway)
 #: LOAD_WINDOW batches carry too little excitation to show +300 kg at LOAD_Z.
 LOAD_ARM_BATCHES = 24
+#: A restart keeps at least this many of the window's batches after the change point.
+RESTART_MIN_SEED = 2
 LOAD_PERSIST_MOVING = 9
 #: Batch residual scales remembered for the running band, and the minimum before it applies.
 LOAD_HISTORY = 60
@@ -566,6 +568,7 @@ class MassEstimator:
         self._alarm_sign = 0.0
         self._armed = LOAD_ARM_BATCHES  # the start counts as a standstill
         self._stop_t = -math.inf  #: data time of the latest standstill not yet seen by a batch
+        self._last_stop = -math.inf  #: data time of the latest standstill a batch has seen
         self._load_change = False
         self._valid = False
         self._restart()
@@ -864,6 +867,7 @@ class MassEstimator:
             if self._armed == 0 and not self._held:
                 self._window = []  # the test compares the batches since the stop
             self._armed = LOAD_ARM_BATCHES
+            self._last_stop = self._stop_t
             self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
         reason = None
@@ -1029,7 +1033,9 @@ class MassEstimator:
         return "restart"
 
     def _restart_from_window(self, g: np.ndarray, m2: np.ndarray) -> None:
-        """Restart the solver on the window's batches after the change point."""
+        """Restart the solver on the window's batches after the change point, leaving out
+        those that began before the latest standstill (batches are cut by row count, so the
+        one across the stop holds rows of both loads) while at least ``RESTART_MIN_SEED`` stay."""
         # change point: the split maximising the explained score g_postᵀ·M_post⁻¹·g_post
         best, split = -math.inf, len(self._window) - 1
         for j in range(len(self._window)):
@@ -1041,6 +1047,9 @@ class MassEstimator:
             if gain > best:
                 best, split = gain, j
         seed = self._window[split:]
+        after = [w for w in seed if w[0][0] > self._last_stop]
+        if len(after) >= RESTART_MIN_SEED:
+            seed = after
         self.counters["load_changes"] += 1
         self._restart()
         self._load_change = True
@@ -1291,6 +1300,7 @@ class MassEstimator:
             obj._armed = LOAD_ARM_BATCHES  # parked in between: the load may have changed
             if not obj._held:
                 obj._window = []  # ... so the test compares the batches since the restore
+            obj._last_stop = float(obj._buf_t[-1]) if obj._buf_t.size else -math.inf
             obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
