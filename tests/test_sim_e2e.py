@@ -219,6 +219,38 @@ def test_a_load_change_on_the_highway_is_found_in_the_batches_since_the_stop() -
     assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
 
 
+def test_the_armed_load_test_keeps_the_std_it_had_at_the_stop() -> None:
+    """+300 kg at 300 s on a highway drive at noise 3 (seed 103): the batches of the new load
+    that the test lets through (not yet candidates) enter the solver and double the running
+    std (16 → 34 kg), so the offset of +200 kg stayed below 4σ for the whole armed period and
+    the drive ended at −7.4 %. Against the std at the stop it is flagged at 368 s and ends
+    within 1 % (measured +0.43 %)."""
+    from canmass.config import load_config
+    from canmass.core.estimator import Status
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg,
+        mass_kg=2038.0,
+        profile="highway",
+        duration_s=600.0,
+        seed=103,
+        noise_scale=3.0,
+        load_changes=[(300.0, 2338.0)],
+        db=db,
+    )
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    t0 = float(res.truth["t0"])
+    flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
+    assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
+    assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
+
+
 def test_a_restart_after_a_load_change_leaves_out_the_batch_across_the_stop() -> None:
     """+300 kg at 300 s, low dynamics, noise 1, seed 101 (the accuracy benchmark's load-change
     drive): the 5 s batch that spans the stop holds rows of both loads, and the restart seeded

@@ -158,7 +158,9 @@ RUN_REJECT_RESTART_MOVING = 24
 #: Disarmed, a change (a stop the gate missed) needs ``LOAD_PERSIST_MOVING`` consecutive
 #: candidate batches instead of ``LOAD_PERSIST``. Armed, the test's window holds the batches
 #: since the stop (up to this many): the change point is known, and on cruising (highway)
-#: LOAD_WINDOW batches carry too little excitation to show +300 kg at LOAD_Z.
+#: LOAD_WINDOW batches carry too little excitation to show +300 kg at LOAD_Z; and its
+#: reference std is the one at the stop (the new load's batches it lets through inflate the
+#: running std and hid a +300 kg change at 2.9σ).
 LOAD_ARM_BATCHES = 24
 #: A restart keeps at least this many of the window's batches after the change point.
 RESTART_MIN_SEED = 2
@@ -782,6 +784,7 @@ class MassEstimator:
         self._alarm = 0
         self._alarm_sign = 0.0
         self._run_rejects = 0
+        self._ref_std = math.inf  #: mass std at the latest standstill (the armed test's)
         #: VALID reached since this (re)start (see :meth:`_load_testable`)
         self._established = False
 
@@ -868,6 +871,7 @@ class MassEstimator:
                 self._window = []  # the test compares the batches since the stop
             self._armed = LOAD_ARM_BATCHES
             self._last_stop = self._stop_t
+            self._ref_std = self.mass_std(groups=True)
             self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
         reason = None
@@ -985,6 +989,8 @@ class MassEstimator:
         g, m2, m3 = self._window_scores(x)
         dm, _ = self._offset(g, m2)
         run_std = self.mass_std(groups=True)
+        if self._armed > 0:  # the std at the stop: batches of a new load inflate the running one
+            run_std = min(run_std, self._ref_std)
         try:
             h2_win = float(np.linalg.inv(m3)[MASS_INDEX, MASS_INDEX])
             m_run = self.stats.M[:N_INPUTS, :N_INPUTS]
@@ -1318,6 +1324,7 @@ class MassEstimator:
             raise ValueError(f"incomplete estimator state: {e!r}") from None
         if obj._status in (Status.STALE, Status.FAULT):
             obj._status = Status.CONVERGING
+        obj._ref_std = obj.mass_std(groups=True)  # parked: the std at the stop
         return obj
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
