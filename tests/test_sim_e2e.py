@@ -19,6 +19,22 @@ def _replay_final(tmp_path: Path, *sim_args: str) -> tuple[dict, dict]:
     return lines[-1], json.loads(truth.read_text())
 
 
+def _simulated_replay(**sim: object) -> tuple:
+    """Simulate a drive with the default config (``simulate`` keyword arguments) and feed its
+    frames through a Pipeline: ``(pipeline, estimates, SimResult, t0 of the truth)``."""
+    from canmass.config import load_config
+    from canmass.core.pipeline import Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(cfg, db=db, **sim)
+    p = Pipeline(cfg, db)
+    out = list(feed_batches(p, list(res.frames))) + p.finish()
+    return p, out, res, float(res.truth["t0"])
+
+
 def test_short_high_dynamics_drive_replays_within_1_percent(tmp_path: Path) -> None:
     """Four minutes of sporty driving (the paper's GT car, 2038 kg, default noise)."""
     final, truth = _replay_final(
@@ -139,19 +155,11 @@ def test_nearly_noise_free_sensors_raise_no_false_load_change() -> None:
     window's std scaled from the kernel std of the running solution called that a load change
     (the drive ended at −3.3 %); scaled from the honest std (long correlations too) it does not,
     and the drive ends within 1 %."""
-    from canmass.config import load_config
     from canmass.core.estimator import Status
-    from canmass.core.pipeline import Pipeline, feed_batches
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
 
-    cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
-    res = simulate(
-        cfg, mass_kg=2038.0, profile="high", duration_s=600.0, seed=8, noise_scale=0.05, db=db
+    p, out, _, _ = _simulated_replay(
+        mass_kg=2038.0, profile="high", duration_s=600.0, seed=8, noise_scale=0.05
     )
-    p = Pipeline(cfg, db)
-    out = list(feed_batches(p, list(res.frames))) + p.finish()
     assert p.estimator.counters["load_changes"] == 0
     assert not any(e.status is Status.LOAD_CHANGE for e in out)
     assert abs(out[-1].mass_kg / 2038.0 - 1.0) <= 0.01, out[-1]
@@ -167,19 +175,11 @@ def test_a_wrong_early_fit_is_not_reported_as_a_load_change() -> None:
     the tests now wait for VALID or as many batches as VALID needs (15), and the estimate keeps
     converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s (measured), −0.1 % at
     600 s (bench_accuracy)."""
-    from canmass.config import load_config
     from canmass.core.estimator import Status
-    from canmass.core.pipeline import Pipeline, feed_batches
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
 
-    cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
-    res = simulate(
-        cfg, mass_kg=2340.0, profile="low", duration_s=240.0, seed=7, noise_scale=3.0, db=db
+    p, out, _, _ = _simulated_replay(
+        mass_kg=2340.0, profile="low", duration_s=240.0, seed=7, noise_scale=3.0
     )
-    p = Pipeline(cfg, db)
-    out = list(feed_batches(p, list(res.frames))) + p.finish()
     assert p.estimator.counters["load_changes"] == 0
     assert not any(e.status in (Status.LOAD_CHANGE, Status.OUT_OF_RANGE) for e in out)
     assert abs(out[-1].mass_kg / 2340.0 - 1.0) <= 0.03, out[-1]
@@ -191,28 +191,17 @@ def test_a_load_change_on_the_highway_is_found_in_the_batches_since_the_stop() -
     the change was never confirmed and the drive ended at −10 %. Armed by the stop, the test
     now takes all batches since it (up to LOAD_ARM_BATCHES): flagged at 380 s, and within 1 %
     of the new mass at 600 s (measured −0.46 %)."""
-    from canmass.config import load_config
     from canmass.core.estimator import Status
-    from canmass.core.pipeline import Pipeline, feed_batches
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
     from canmass.sim.scenario import mass_at
 
-    cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
-    res = simulate(
-        cfg,
+    _, out, res, t0 = _simulated_replay(
         mass_kg=2038.0,
         profile="highway",
         duration_s=600.0,
         seed=101,
         noise_scale=3.0,
         load_changes=[(300.0, 2338.0)],
-        db=db,
     )
-    p = Pipeline(cfg, db)
-    out = list(feed_batches(p, list(res.frames))) + p.finish()
-    t0 = float(res.truth["t0"])
     assert mass_at(res.truth, 600.0) == 2338.0
     flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
     assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
@@ -225,27 +214,16 @@ def test_the_armed_load_test_keeps_the_std_it_had_at_the_stop() -> None:
     std (16 → 34 kg), so the offset of +200 kg stayed below 4σ for the whole armed period and
     the drive ended at −7.4 %. Against the std at the stop it is flagged at 368 s and ends
     within 1 % (measured +0.43 %)."""
-    from canmass.config import load_config
     from canmass.core.estimator import Status
-    from canmass.core.pipeline import Pipeline, feed_batches
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
 
-    cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
-    res = simulate(
-        cfg,
+    _, out, _, t0 = _simulated_replay(
         mass_kg=2038.0,
         profile="highway",
         duration_s=600.0,
         seed=103,
         noise_scale=3.0,
         load_changes=[(300.0, 2338.0)],
-        db=db,
     )
-    p = Pipeline(cfg, db)
-    out = list(feed_batches(p, list(res.frames))) + p.finish()
-    t0 = float(res.truth["t0"])
     flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
     assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
     assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
@@ -256,27 +234,16 @@ def test_a_restart_after_a_load_change_leaves_out_the_batch_across_the_stop() ->
     drive): the 5 s batch that spans the stop holds rows of both loads, and the restart seeded
     on it read low for minutes (−1.49 % at 450 s, within 1 % only from 515 s). Left out, every
     report from 400 s on is within 1 % of the new mass (measured: from 343 s)."""
-    from canmass.config import load_config
     from canmass.core.estimator import Status
-    from canmass.core.pipeline import Pipeline, feed_batches
-    from canmass.dbc import load_dbc
-    from canmass.sim import simulate
 
-    cfg = load_config(None)
-    db = load_dbc(cfg.dbc).db
-    res = simulate(
-        cfg,
+    _, out, _, t0 = _simulated_replay(
         mass_kg=2038.0,
         profile="low",
         duration_s=600.0,
         seed=101,
         noise_scale=1.0,
         load_changes=[(300.0, 2338.0)],
-        db=db,
     )
-    p = Pipeline(cfg, db)
-    out = list(feed_batches(p, list(res.frames))) + p.finish()
-    t0 = float(res.truth["t0"])
     assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
     late = [e for e in out if e.t - t0 >= 400.0]
     assert late
