@@ -867,11 +867,7 @@ class MassEstimator:
             if std is not None:
                 self.set_noise_std(std)
         if self._stop_t > -math.inf and t[-1] > self._stop_t:
-            if self._armed == 0 and not self._held:
-                self._window = []  # the test compares the batches since the stop
-            self._armed = LOAD_ARM_BATCHES
-            self._last_stop = self._stop_t
-            self._ref_std = self.mass_std(groups=True)
+            self._arm(self._stop_t, fresh=self._armed == 0)
             self._stop_t = -math.inf
         self.counters["batches_tried"] += 1
         reason = None
@@ -1091,14 +1087,29 @@ class MassEstimator:
         self._feed_banded(a, b, t, x)
         self._refresh()
 
-    def _load_testable(self) -> bool:
-        """Whether there is a mass to test a change against: VALID since the (re)start, or as
-        many batches as VALID needs (``VALID_MIN_BATCHES``, also as effective clusters). With
-        fewer, the running std is too small (it is what makes VALID wait), and an early fit
-        that is still wrong looked like a change."""
-        return self._established or (
-            self.updates >= VALID_MIN_BATCHES and self.stats.effective_clusters >= VALID_MIN_BATCHES
+    def _arm(self, stop_t: float, fresh: bool) -> None:
+        """A standstill (or a restore) at data time ``stop_t`` arms the load-change test for
+        ``LOAD_ARM_BATCHES`` batches, against the mass std of now; ``fresh`` (not armed by an
+        earlier stop still): the test's window starts empty, so it holds the batches since."""
+        if fresh and not self._held:
+            self._window = []
+        self._armed = LOAD_ARM_BATCHES
+        self._last_stop = stop_t
+        self._ref_std = self.mass_std(groups=True)
+
+    def _enough_batches(self) -> bool:
+        """As many batches as VALID needs: ``min_updates`` and ``VALID_MIN_BATCHES``, the latter
+        also as effective clusters (with fewer, the std is too small)."""
+        return (
+            self.updates >= max(self.settings.min_updates, VALID_MIN_BATCHES)
+            and self.stats.effective_clusters >= VALID_MIN_BATCHES
         )
+
+    def _load_testable(self) -> bool:
+        """Whether there is a mass to test a change against: VALID since the (re)start, or
+        :meth:`_enough_batches`. With fewer, the running std is too small (it is what makes
+        VALID wait), and an early fit that is still wrong looked like a change."""
+        return self._established or self._enough_batches()
 
     def _band_solution(self, x: np.ndarray) -> np.ndarray:
         """The solution the load-change test and the running band compare batches with: with
@@ -1177,11 +1188,7 @@ class MassEstimator:
             return
         rel = std / m
         limit = self.settings.valid_rel_std * (VALID_HYSTERESIS if self._valid else 1.0)
-        self._valid = (
-            self.updates >= max(self.settings.min_updates, VALID_MIN_BATCHES)
-            and self.stats.effective_clusters >= VALID_MIN_BATCHES
-            and rel <= limit
-        )
+        self._valid = self._enough_batches() and rel <= limit
         if self._valid:
             self._load_change = False
             self._established = True
@@ -1303,10 +1310,6 @@ class MassEstimator:
             obj._alarm = int(d["alarm"])
             obj._alarm_sign = float(d["alarm_sign"])
             obj._run_rejects = int(d["run_rejects"])
-            obj._armed = LOAD_ARM_BATCHES  # parked in between: the load may have changed
-            if not obj._held:
-                obj._window = []  # ... so the test compares the batches since the restore
-            obj._last_stop = float(obj._buf_t[-1]) if obj._buf_t.size else -math.inf
             obj._stop_t = -math.inf if d["stop_t"] is None else float(d["stop_t"])
             obj._load_change = bool(d["load_change"])
             obj._valid = bool(d["valid"])
@@ -1324,7 +1327,8 @@ class MassEstimator:
             raise ValueError(f"incomplete estimator state: {e!r}") from None
         if obj._status in (Status.STALE, Status.FAULT):
             obj._status = Status.CONVERGING
-        obj._ref_std = obj.mass_std(groups=True)  # parked: the std at the stop
+        # parked in between: the load may have changed, a standstill after the buffered rows
+        obj._arm(float(obj._buf_t[-1]) if obj._buf_t.size else -math.inf, fresh=True)
         return obj
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:
