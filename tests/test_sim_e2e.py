@@ -173,8 +173,8 @@ def test_a_wrong_early_fit_is_not_reported_as_a_load_change() -> None:
     load change at 109 s: the solver restarted on three batches (1500 kg, OUT_OF_RANGE) and the
     drive reported LOAD_CHANGE to its end. A load change is a change from an *established* mass:
     the tests now wait for VALID or as many batches as VALID needs (15), and the estimate keeps
-    converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s (measured), −0.1 % at
-    600 s (bench_accuracy)."""
+    converging: 2324 ± 35 kg (−0.7 %) CONVERGING at 240 s, 2332 ± 28 kg (−0.33 %) at 600 s
+    (measured)."""
     from canmass.core.estimator import Status
 
     p, out, _, _ = _simulated_replay(
