@@ -187,3 +187,37 @@ def test_result_does_not_depend_on_how_rows_are_split(chunks) -> None:
         est.update(rows.t[i : i + chunks], rows.A[i : i + chunks], rows.B[i : i + chunks])
     assert est.estimate(300.0) == ref.estimate(300.0)
     assert est.counters == ref.counters
+
+
+@pytest.mark.parametrize("cls", [MassEstimator, RlsMassEstimator])
+def test_cached_solutions_follow_every_change_of_state(cls) -> None:
+    """The solutions and honest variances are computed once per state of the solver and the
+    batch summaries (``_memo``); after rows, a rescale of the noise stds and a state round trip
+    they must equal a computation from scratch."""
+
+    def fresh_std(e: MassEstimator) -> float:
+        sol = e._solve_model(e._wind_used, e._overrun)
+        return math.inf if sol is None else math.sqrt(e._honest_var(*sol))
+
+    rows = drive(2, duration_s=240)
+    est = _est(cls)
+    seen = 0
+    for i in range(0, len(rows.t), 25):
+        est.update(rows.t[i : i + 25], rows.A[i : i + 25], rows.B[i : i + 25])
+        assert est.mass_std() == fresh_std(est)
+        seen += math.isfinite(est.mass_std())
+    assert seen > 10
+    before = est.mass_std()
+    est.set_noise_std([s * (1.5 if j == 1 else 1.0) for j, s in enumerate(est.noise_std)])
+    assert est.mass_std() == fresh_std(est)
+    if cls is MassEstimator:  # TLS: the accelerometer's noise enters the solution
+        assert est.mass_std() != before
+    back = cls.from_dict(
+        json.loads(json.dumps(est.to_dict())),
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        noise_std=filtered_noise_std(),
+        mass_prior_kg=2100.0,
+    )
+    assert back.mass_std() == fresh_std(back) == est.mass_std()

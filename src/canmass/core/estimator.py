@@ -95,13 +95,14 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.special import stdtrit
 
 from canmass.config import Config, EstimatorSettings
 from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
 from canmass.core.regress import N_MODEL_COLUMNS, overrun_column
 from canmass.core.rls import RecursiveLS
 from canmass.core.tls import IncrementalTLS, tls_solve
-from canmass.core.types import Estimate, Status
+from canmass.core.types import REVISIONS, Estimate, Status
 
 __all__ = [
     "DEFAULT_EXCITATION_MAX",
@@ -226,12 +227,12 @@ def bartlett(dt: float, bandwidth: float) -> float:
 
 def t_factor(nu: float) -> float:
     """``t_ν(0.97725)/2``: widens a std estimated with ν degrees of freedom so that ±2σ keeps
-    its nominal 95.45 % coverage (Student t instead of normal). 1 for ν → ∞."""
-    from scipy.stats import t as student_t
-
+    its nominal 95.45 % coverage (Student t instead of normal). 1 for ν → ∞. ``stdtrit`` is
+    the quantile ``scipy.stats.t.ppf`` computes (the same bits), without its ~0.1 ms of argument
+    handling: this runs several times per batch."""
     if not nu > 0:
         return math.inf
-    return float(student_t.ppf(0.977249868, nu)) / 2.0
+    return float(stdtrit(nu, 0.977249868)) / 2.0
 
 
 class ScoreStats:
@@ -268,9 +269,11 @@ class ScoreStats:
         self.groups: list[np.ndarray] = []  #: summed W of consecutive batch groups
         self.group_n: list[int] = []  #: batches per group
         self.group_size = 1  #: batches per full group (doubles as the groups merge)
+        self.revision = next(REVISIONS)  #: new with each batch (and on a restore)
 
     def add(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> None:
         """Add one batch (cluster) of rows in time order."""
+        self.revision = next(REVISIONS)
         k = a.shape[0]
         n = self.n
         lam = self.forgetting
@@ -457,6 +460,7 @@ class ScoreStats:
         obj.group_n = [int(z) for z in d["group_n"]]
         obj.group_size = int(d["group_size"])
         obj.last_t = None if d["last_t"] is None else float(d["last_t"])
+        obj.revision = next(REVISIONS)
         return obj
 
 
@@ -511,6 +515,8 @@ class MassEstimator:
         if not mass_min_kg < mass_max_kg:
             raise ValueError(f"mass_min_kg {mass_min_kg} must be below mass_max_kg {mass_max_kg}")
         self.settings = settings
+        self._memo_state: tuple[int, int] | None = None  #: see :meth:`_memo`
+        self._memo_vals: dict[tuple, Any] = {}
         self.mass_min_kg = float(mass_min_kg)
         self.mass_max_kg = float(mass_max_kg)
         std = DEFAULT_NOISE_STD if noise_std is None else tuple(float(s) for s in noise_std)
@@ -628,11 +634,40 @@ class MassEstimator:
             fixed[xo] = self.overrun_alt
         return sorted(keep), fixed
 
+    def _memo(self, key: tuple, compute: Callable[[], Any]) -> Any:
+        """``compute()`` once per state of the solver and the batch summaries: the models'
+        solutions and honest variances are asked for several times on one state (the choices
+        and the refresh after a batch, the load test before the next); the arrays returned
+        are shared, not to be changed."""
+        state = (self.solver.revision, self.stats.revision)
+        if state != self._memo_state:
+            self._memo_state = state
+            self._memo_vals = {}
+        if key not in self._memo_vals:
+            self._memo_vals[key] = compute()
+        return self._memo_vals[key]
+
     def _model(
         self, wind: bool, overrun: str
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
         """``(x, classical covariance, noise correction C, keep)`` of a model (:meth:`_columns`),
         padded to all columns (a held column at its value), or None; ``keep`` None: all."""
+        return self._memo(("model", wind, overrun), lambda: self._solve_model(wind, overrun))
+
+    def _model_var(
+        self, wind: bool, overrun: str, groups: bool = True, index: int = MASS_INDEX
+    ) -> float:
+        """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution)."""
+
+        def var() -> float:
+            sol = self._model(wind, overrun)
+            return math.inf if sol is None else self._honest_var(*sol, groups, index)
+
+        return self._memo(("var", wind, overrun, groups, index), var)
+
+    def _solve_model(
+        self, wind: bool, overrun: str
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
         keep, fixed = self._columns(wind, overrun)
         if len(keep) == self.n_inputs:
             full = self._full_solution()
@@ -668,12 +703,10 @@ class MassEstimator:
         solver (no flapping between the two); called after each accepted batch."""
         if not self._wind_cols or self._wind_used:
             return
-        full = self._model(True, self._overrun)
-        if full is None:
+        if self._model(True, self._overrun) is None:
             return
-        var_f = self._honest_var(*full)
-        base = self._base_solution()
-        var_b = math.inf if base is None else self._honest_var(*base)
+        var_f = self._model_var(True, self._overrun)
+        var_b = self._model_var(False, self._overrun)
         if math.isfinite(var_f) and var_f <= WIND_STD_RATIO_MAX**2 * var_b:
             self._wind_used = True
 
@@ -696,7 +729,7 @@ class MassEstimator:
         if sol is None:
             return
         d = float(sol[0][xo])
-        var = self._honest_var(*sol, groups=False, index=xo)  # the kernel one
+        var = self._model_var(self._wind_used, "fitted", groups=False, index=xo)  # the kernel one
         if not (math.isfinite(d) and math.isfinite(var) and var > 0):
             return
         sd = math.sqrt(var)
@@ -725,7 +758,7 @@ class MassEstimator:
         if alt is None:
             return m, var
         m_o = float(alt[0][MASS_INDEX])
-        var_o = self._honest_var(*alt)
+        var_o = self._model_var(self._wind_used, other)
         if not (math.isfinite(m_o) and math.isfinite(var_o)):
             return m, var
         mean = (1.0 - w) * m + w * m_o
@@ -1165,8 +1198,7 @@ class MassEstimator:
     # -- output -------------------------------------------------------------------------------
     def mass_std(self, groups: bool = True) -> float:
         """Honest 1-σ mass std: the larger of batch-means sandwich and classical; inf if none."""
-        sol = self._solution()
-        return math.inf if sol is None else math.sqrt(self._honest_var(*sol, groups))
+        return math.sqrt(self._model_var(self._wind_used, self._overrun, groups))
 
     def _refresh(self) -> None:
         """Recompute mass, std and status after an accepted batch (state changes live here)."""
@@ -1178,7 +1210,8 @@ class MassEstimator:
         if sol is None or not math.isfinite(float(sol[0][MASS_INDEX])):
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
             return
-        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), self._honest_var(*sol))
+        var = self._model_var(self._wind_used, self._overrun)
+        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), var)
         std = min(math.sqrt(var), self._range_std())
         if m < self.mass_min_kg or m > self.mass_max_kg:
             self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from canmass.core.tls import validate_rows
+from canmass.core.types import REVISIONS
 
 __all__ = ["RecursiveLS"]
 
@@ -50,11 +51,13 @@ class RecursiveLS:
         self.bb = 0.0
         self.n_rows = 0
         self.weight = 0.0
+        self.revision = next(REVISIONS)  #: new whenever the state changes
 
     # -- updates ------------------------------------------------------------------------------
     def update(self, A_rows: Any, B_rows: Any) -> None:
         """Add rows in time order. Raises ``ValueError`` on non-finite rows (naming the row)."""
         a, b = validate_rows(A_rows, B_rows, self.n_inputs)
+        self.revision = next(REVISIONS)
         lam = self.forgetting
         i = 0
         k = a.shape[0]
@@ -198,4 +201,5 @@ class RecursiveLS:
             obj.weight = float(d["weight"])
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"bad RecursiveLS state: {e}") from None
+        obj.revision = next(REVISIONS)
         return obj

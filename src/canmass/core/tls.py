@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg.lapack import dgeqrf as _dgeqrf
 
+from canmass.core.types import REVISIONS
+
 __all__ = [
     "IncrementalTLS",
     "TlsColumns",
@@ -433,6 +435,7 @@ class IncrementalTLS:
         self._cache_err: str | None = None
         self._x: np.ndarray | None = None
         self._sub_cache: dict[tuple[tuple, tuple], TlsSolution | str] = {}
+        self.revision = next(REVISIONS)  #: new whenever the factor or the scaling changes
 
     @property
     def exact_columns(self) -> tuple[int, ...]:
@@ -473,6 +476,7 @@ class IncrementalTLS:
 
     def _invalidate(self) -> None:
         """The factor changed: drop the cached solutions."""
+        self.revision = next(REVISIONS)
         self._cache = None
         self._cache_err = None
         self._x = None
@@ -604,4 +608,5 @@ class IncrementalTLS:
         obj.R = r
         obj.n_rows = n_rows
         obj.weight = weight
+        obj._invalidate()
         return obj

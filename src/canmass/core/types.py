@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import asdict, dataclass
 from enum import IntEnum
 from typing import Any, Protocol
+
+#: Revision numbers, never reused: a solver or summary takes a new one whenever its state
+#: changes, so a cache keyed on revisions cannot mistake one state (or object) for another.
+REVISIONS = itertools.count()
 
 
 class Status(IntEnum):
