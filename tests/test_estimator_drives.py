@@ -142,3 +142,35 @@ def test_no_false_load_change_on_constant_mass() -> None:
     for seed in range(10):
         _, est, _ = _run(seed, duration_s=600.0)
         assert est.counters["load_changes"] == 0, seed
+
+
+def test_a_load_change_carries_the_drag_over_but_not_after_parking() -> None:
+    """After a confirmed change the restarted solver keeps what it knew of the drag coefficient
+    (and of the wind, when in use) as ``_env``, saved with the state; parked (a restore, or a
+    long gap: ``note_stop(parked=True)``) before the change, nothing is carried over."""
+    import json
+
+    rows, est, _ = _run(0, stop_at_s=300.0, **LOAD_STEP)
+    assert est.counters["load_changes"] >= 1
+    assert est._env is not None and 2 in est._env and np.isfinite(est._env[2])
+    back = MassEstimator.from_dict(
+        json.loads(json.dumps(est.to_dict())),
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        noise_std=filtered_noise_std(),
+        mass_prior_kg=2100.0,
+    )
+    assert back._env == est._env
+    assert np.array_equal(back._env_cov, est._env_cov)
+    assert back.estimate(1e3).mass_kg == est.estimate(1e3).mass_kg
+    assert back._environment() is None  # restored: parked in between
+
+    parked = _est()
+    for i in range(0, len(rows.t), 10):
+        j = min(i + 10, len(rows.t))
+        if rows.t[i] < 300.0 <= rows.t[j - 1]:
+            parked.note_stop(300.0, parked=True)
+        parked.update(rows.t[i:j], rows.A[i:j], rows.B[i:j])
+    assert parked.counters["load_changes"] >= 1
+    assert parked._env is None

@@ -213,7 +213,7 @@ def test_the_armed_load_test_keeps_the_std_it_had_at_the_stop() -> None:
     that the test lets through (not yet candidates) enter the solver and double the running
     std (16 → 34 kg), so the offset of +200 kg stayed below 4σ for the whole armed period and
     the drive ended at −7.4 %. Against the std at the stop it is flagged at 368 s and ends
-    within 1 % (measured +0.43 %)."""
+    within 1 % (measured +0.43 %; −0.92 % since the restart keeps the drag and wind it knew)."""
     from canmass.core.estimator import Status
 
     _, out, _, t0 = _simulated_replay(
@@ -246,6 +246,29 @@ def test_a_restart_after_a_load_change_leaves_out_the_batch_across_the_stop() ->
     )
     assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
     late = [e for e in out if e.t - t0 >= 400.0]
+    assert late
+    worst = max(late, key=lambda e: abs(e.mass_kg / 2338.0 - 1.0))
+    assert abs(worst.mass_kg / 2338.0 - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
+
+
+def test_a_restart_keeps_the_drag_and_wind_it_knew_before_the_change() -> None:
+    """+300 kg at 300 s, low dynamics, noise 1, seed 103: the estimate was VALID with the wind
+    model before the stop, and the restart at 395 s fitted the wind's unknowns anew to five
+    batches: the mass read 2297-2305 kg (−1.7 to −1.4 %) from 480 s to the end. A load does
+    not change the drag coefficient or the wind; updated with their values from before the
+    change, every report from 480 s on is within 1 % of the new mass (measured: worst −0.8 %)."""
+    from canmass.core.estimator import Status
+
+    _, out, _, t0 = _simulated_replay(
+        mass_kg=2038.0,
+        profile="low",
+        duration_s=600.0,
+        seed=103,
+        noise_scale=1.0,
+        load_changes=[(300.0, 2338.0)],
+    )
+    assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
+    late = [e for e in out if e.t - t0 >= 480.0]
     assert late
     worst = max(late, key=lambda e: abs(e.mass_kg / 2338.0 - 1.0))
     assert abs(worst.mass_kg / 2338.0 - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
@@ -284,3 +307,32 @@ def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:
     assert abs(err["constant"]) <= min(2.0 * std["constant"], 0.005 * 2038.0), (err, std)
     assert err["power_flow"] > 2.0 * std["power_flow"], (err, std)
     assert abs(err["learn"]) <= 2.0 * std["learn"], (err, std)
+
+
+def test_a_long_gap_in_the_data_counts_as_parked() -> None:
+    """A gap of more than PARKED_GAP_S (ignition off) may hide another day's wind: the pipeline
+    tells the estimator it was parked; a short one (a dropout) does not."""
+    import copy
+
+    from canmass.config import load_config
+    from canmass.core.pipeline import PARKED_GAP_S, Pipeline, feed_batches
+    from canmass.dbc import load_dbc
+    from canmass.sim import simulate
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    frames = list(simulate(cfg, db=db, mass_kg=2038.0, profile="low", duration_s=20.0).frames)
+    span = frames[-1].timestamp - frames[0].timestamp
+
+    def shifted(dt: float) -> list:
+        out = []
+        for m in frames:
+            c = copy.copy(m)
+            c.timestamp = m.timestamp + dt
+            out.append(c)
+        return out
+
+    for gap, parked in ((5.0, False), (PARKED_GAP_S + 100.0, True)):
+        p = Pipeline(cfg, db)
+        list(feed_batches(p, frames + shifted(span + gap)))
+        assert p.estimator._weather_known is (not parked), gap

@@ -118,6 +118,7 @@ __all__ = [
 
 N_INPUTS = N_MODEL_COLUMNS  #: the paper's columns of A (eq. 13); extra ones follow
 MASS_INDEX = 1
+DRAG_INDEX = 2  #: c_x
 EXACT_COLUMNS = (0,)
 STATE_VERSION = 3
 #: Measured noise stds replace the current ones only when a column changes by more than this.
@@ -517,6 +518,10 @@ class MassEstimator:
         self.settings = settings
         self._memo_state: tuple[int, int] | None = None  #: see :meth:`_memo`
         self._memo_vals: dict[tuple, Any] = {}
+        #: after a load change, what was known before it of the columns a load does not alter
+        #: (column → value; :meth:`_model_x`) and its covariance (n × n); None: nothing
+        self._env: dict[int, float] | None = None
+        self._env_cov: np.ndarray | None = None
         self.mass_min_kg = float(mass_min_kg)
         self.mass_max_kg = float(mass_max_kg)
         std = DEFAULT_NOISE_STD if noise_std is None else tuple(float(s) for s in noise_std)
@@ -657,13 +662,81 @@ class MassEstimator:
     def _model_var(
         self, wind: bool, overrun: str, groups: bool = True, index: int = MASS_INDEX
     ) -> float:
-        """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution)."""
+        """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution): its own
+        fit's, also after a load change (:meth:`_model_x`)."""
 
         def var() -> float:
             sol = self._model(wind, overrun)
             return math.inf if sol is None else self._honest_var(*sol, groups, index)
 
         return self._memo(("var", wind, overrun, groups, index), var)
+
+    def _model_cov(self, wind: bool, overrun: str) -> np.ndarray | None:
+        """A model's covariance matrix (None: no solution): the batch-means sandwich where there
+        is one and its mass variance is at least the classical one, else the classical."""
+
+        def cov() -> np.ndarray | None:
+            sol = self._model(wind, overrun)
+            if sol is None:
+                return None
+            x, c, corr, keep = sol
+            s = self.stats.covariance(x, corr, True, keep)
+            return (
+                s if s is not None and s[MASS_INDEX, MASS_INDEX] >= c[MASS_INDEX, MASS_INDEX] else c
+            )
+
+        return self._memo(("cov", wind, overrun), cov)
+
+    def _model_x(self, wind: bool, overrun: str) -> np.ndarray | None:
+        """A model's ``x`` (None: no solution): its own fit, and after a load change that fit
+        updated with what was known before the change of the columns a load does not alter
+        (:attr:`_env`: the drag coefficient and, if it was in use, the wind; the car's shape
+        and the weather), taken as a measurement of them with their covariance then:
+        ``x ← x + K·(x_env − H·x)``, ``K = Σ·Hᵀ(H·Σ·Hᵀ + Σ_env)⁻¹`` (Σ: :meth:`_model_cov`).
+
+        Fitted to the few batches after a change alone, the wind's unknowns were poorly
+        determined and moved the mass by 1–2 % for minutes (on 24 load-change drives, 20 were
+        back within 1 % of the new mass within 300 s; with this, 22). The new rows decide how
+        much they add, and the earlier knowledge's weight fades as they accumulate. The std
+        reported stays the own fit's (:meth:`_model_var`): with the update's smaller one, the
+        ±2σ of the VALID reports after a change held the truth in 89 % of them, with the own
+        fit's in 95 %."""
+
+        def fuse() -> np.ndarray | None:
+            sol = self._model(wind, overrun)
+            if sol is None:
+                return None
+            x, _, _, keep = sol
+            env, env_cov = self._env, self._env_cov
+            fitted = range(self.n_inputs) if keep is None else keep
+            h = [j for j in sorted(env or {}) if j in fitted]
+            cov = self._model_cov(wind, overrun)
+            if env is None or env_cov is None or not h or cov is None:
+                return x
+            try:
+                gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
+            except np.linalg.LinAlgError:
+                return x
+            xf = x + gain @ (np.array([env[j] for j in h]) - x[h])
+            return xf if np.all(np.isfinite(xf)) else x
+
+        return self._memo(("x", wind, overrun), fuse)
+
+    def _environment(self) -> tuple[dict[int, float], np.ndarray] | None:
+        """What a load change leaves alone, from the solution in use (:meth:`_model_x`, so a
+        second change carries what the first knew): the drag coefficient and, in use, the
+        wind model's unknowns, with the own fit's covariance (:meth:`_model_cov`). None: no
+        solution, or parked since the (re)start: the wind may be another day's, and the drag
+        coefficient was fitted together with it (carried over alone into a model without that
+        wind, it cost up to 0.4 % on drives after a restore)."""
+        x = self._model_x(self._wind_used, self._overrun)
+        cov = self._model_cov(self._wind_used, self._overrun)
+        if x is None or cov is None or not self._weather_known:
+            return None
+        cols = [DRAG_INDEX] + (self._wind_cols if self._wind_used else [])
+        if not (all(math.isfinite(float(x[j])) for j in cols) and np.all(np.isfinite(cov))):
+            return None
+        return {j: float(x[j]) for j in cols}, np.array(cov, dtype=float)
 
     def _solve_model(
         self, wind: bool, overrun: str
@@ -757,7 +830,7 @@ class MassEstimator:
         alt = self._model(self._wind_used, other)
         if alt is None:
             return m, var
-        m_o = float(alt[0][MASS_INDEX])
+        m_o = float(self._model_x(self._wind_used, other)[MASS_INDEX])  # type: ignore[index]
         var_o = self._model_var(self._wind_used, other)
         if not (math.isfinite(m_o) and math.isfinite(var_o)):
             return m, var
@@ -809,6 +882,11 @@ class MassEstimator:
     # -- helpers ------------------------------------------------------------------------------
     def _restart(self) -> None:
         self._wind_used = False
+        self._env = None
+        self._env_cov = None
+        #: the wind the solver's rows carry is today's: no parking (a restore or a long gap)
+        #: since the (re)start
+        self._weather_known = True
         self.solver = self._new_solver()
         self.stats = ScoreStats(self.n_inputs, self.settings.forgetting)
         self.updates = 0
@@ -860,10 +938,14 @@ class MassEstimator:
         while self._buf_t.size >= self._need:
             self._try_batch()
 
-    def note_stop(self, t: float) -> None:
+    def note_stop(self, t: float, parked: bool = False) -> None:
         """The vehicle stood still at data time ``t`` (or the data had a gap): the next batch
-        whose last row is later arms the load-change test for ``LOAD_ARM_BATCHES`` batches."""
+        whose last row is later arms the load-change test for ``LOAD_ARM_BATCHES`` batches.
+        ``parked``: for long enough that the wind in the solver's rows may be another day's
+        (a load change after it carries nothing over, :meth:`_environment`)."""
         self._stop_t = max(self._stop_t, float(t))
+        if parked:
+            self._weather_known = False
 
     def set_noise_std(self, noise_std: Sequence[float]) -> bool:
         """Use new column noise stds from now on (the solver keeps its rows, rescaled exactly).
@@ -1086,7 +1168,12 @@ class MassEstimator:
         if len(after) >= RESTART_MIN_SEED:
             seed = after
         self.counters["load_changes"] += 1
+        env = self._environment()
+        wind = self._wind_used
         self._restart()
+        if env is not None:  # and the wind model stays in use if it was (its prior holds it)
+            self._env, self._env_cov = env
+            self._wind_used = wind and any(j in self._env for j in self._wind_cols)
         self._load_change = True
         self._valid = False
         for t, a, b in seed:
@@ -1211,7 +1298,9 @@ class MassEstimator:
             self._status = Status.LOAD_CHANGE if self._load_change else Status.NO_DATA
             return
         var = self._model_var(self._wind_used, self._overrun)
-        m, var = self._average_overrun(float(sol[0][MASS_INDEX]), var)
+        x = self._model_x(self._wind_used, self._overrun)
+        assert x is not None
+        m, var = self._average_overrun(float(x[MASS_INDEX]), var)
         std = min(math.sqrt(var), self._range_std())
         if m < self.mass_min_kg or m > self.mass_max_kg:
             self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)
@@ -1280,6 +1369,12 @@ class MassEstimator:
             "valid": self._valid,
             "established": self._established,
             "wind_used": self._wind_used,
+            "env": None
+            if self._env is None or self._env_cov is None
+            else {
+                "x": {str(j): v for j, v in self._env.items()},
+                "cov": self._env_cov.tolist(),
+            },
             "overrun": self._overrun,
             "xo_value": self._xo_value,
             "status": self._status.name,
@@ -1348,6 +1443,13 @@ class MassEstimator:
             obj._valid = bool(d["valid"])
             obj._established = bool(d.get("established", obj._valid))
             obj._wind_used = bool(d.get("wind_used", False))
+            env = d.get("env")
+            if env is not None:
+                obj._env = {int(j): float(v) for j, v in env["x"].items()}
+                n = obj.n_inputs
+                obj._env_cov = np.array(env["cov"], dtype=float).reshape(n, n)
+                if not all(0 <= j < n for j in obj._env):
+                    raise ValueError("estimator state holds an unknown column")
             obj._overrun = str(d["overrun"])
             if obj._overrun not in OVERRUN_MODELS:
                 raise ValueError(f"estimator state has an unknown overrun model {obj._overrun!r}")
@@ -1360,8 +1462,10 @@ class MassEstimator:
             raise ValueError(f"incomplete estimator state: {e!r}") from None
         if obj._status in (Status.STALE, Status.FAULT):
             obj._status = Status.CONVERGING
-        # parked in between: the load may have changed, a standstill after the buffered rows
+        # parked in between: the load may have changed, a standstill after the buffered rows,
+        # and the wind the rows carry is another day's
         obj._arm(float(obj._buf_t[-1]) if obj._buf_t.size else -math.inf, fresh=True)
+        obj._weather_known = False
         return obj
 
     def _solver_from_dict(self, d: dict[str, Any]) -> IncrementalTLS | RecursiveLS:

@@ -58,6 +58,9 @@ STATE_VERSION = 1
 MAX_TIMESTAMP_S = 1e12
 #: Frames per ``Pipeline.feed`` call in :func:`feed_batches` (replay, demo, benchmarks).
 FEED_BATCH = 4096
+#: A gap in the data longer than this (or a rewind) counts as parked for the estimator: the
+#: weather it learnt (the wind) may have changed meanwhile (``MassEstimator.note_stop``).
+PARKED_GAP_S = 600.0
 
 
 #: Vehicle constants that shape the regression rows (a state's rows carry them).
@@ -578,7 +581,9 @@ class Pipeline:
         self.noise.break_chain()
         self._gstate.still_ticks = 0
         if self._note_stop is not None and self.first_data_ts is not None:
-            self._note_stop(ts)  # a gap: the vehicle may have been loaded meanwhile
+            # a gap: the vehicle may have been loaded meanwhile, and parked for a while
+            parked = not abs(ts - self._last_ts) <= PARKED_GAP_S or ts < self._last_ts
+            self._note_stop(ts, parked=parked)
         self._rstate.reset()
         self._fstate.reset()
         if self._timing is not None:
