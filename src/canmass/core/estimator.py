@@ -830,7 +830,9 @@ class MassEstimator:
         alt = self._model(self._wind_used, other)
         if alt is None:
             return m, var
-        m_o = float(self._model_x(self._wind_used, other)[MASS_INDEX])  # type: ignore[index]
+        x_o = self._model_x(self._wind_used, other)
+        assert x_o is not None  # the model has a solution
+        m_o = float(x_o[MASS_INDEX])
         var_o = self._model_var(self._wind_used, other)
         if not (math.isfinite(m_o) and math.isfinite(var_o)):
             return m, var
