@@ -9,6 +9,7 @@ per estimator and the goals of issue 4, each met or not met, with the numbers.
     .venv/bin/python benchmarks/bench_accuracy.py --seeds 1  # a quicker look
     .venv/bin/python benchmarks/bench_accuracy.py --first-seed 6  # hold-out drives (seeds 6-10)
     .venv/bin/python benchmarks/bench_accuracy.py --project  # mass error per unmodelled force
+    .venv/bin/python benchmarks/bench_accuracy.py --load-changes 101,102,103  # 24 load changes
 
 Error = estimate / true mass − 1 of every report (one per output period, any status). "t1%" is
 the time from which every later report stays within 1 %. Coverage is the share of VALID reports
@@ -247,7 +248,7 @@ def table(runs: list[RunResult]) -> str:
 
 def lc_table(runs: list[RunResult]) -> str:
     lines = [
-        f"{'mass':>5} {'prof':<4} {'seed':>4} | {'first LOAD_CHANGE':>17} | {'back <1%':>8} |"
+        f"{'mass':>5} {'prof':<7} {'seed':>4} | {'first LOAD_CHANGE':>17} | {'back <1%':>8} |"
         f" {'e290':>6} {'e330':>6} {'e450':>6} {'e600':>6}"
     ]
     for r in runs:
@@ -256,7 +257,7 @@ def lc_table(runs: list[RunResult]) -> str:
         flagged = [t for t in flagged if t >= t_lc]
         back = time_within(r, 1.0, t_lc)
         lines.append(
-            f"{r.task.mass:5.0f} {r.task.profile:<4} {r.task.seed:4d} |"
+            f"{r.task.mass:5.0f} {r.task.profile:<7} {r.task.seed:4d} |"
             f" {(f'{flagged[0]:15.0f} s' if flagged else '          never')} |"
             f" {(f'{back - t_lc:6.0f} s' if back is not None else '   never')} |"
             + "".join(f" {_f(err_at(r, m))}" for m in (290, 330, 450, 600))
@@ -406,6 +407,50 @@ def attribute(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_changes(args: argparse.Namespace, seeds: list[int]) -> int:
+    """Harder load changes than the grid's four: +300 kg at 300 s on 2038 kg, every profile
+    (low, high, urban, highway) at noise 1 and 3, these seeds, TLS. Per drive the first
+    LOAD_CHANGE, the time to be back within 1 % for good and the errors; then how many are
+    flagged and back within 300 s, and the ±2σ coverage of the VALID reports after the flag."""
+    profiles = args.profile or ("low", "high", "urban", "highway")
+    noises = tuple(args.noise or NOISES)
+    tasks = [
+        Task(2038.0, p, nz, s, max(args.duration, 600), ("tls",), load_change=(300, 300))
+        for p in profiles
+        for nz in noises
+        for s in seeds
+    ]
+    wall0 = time.perf_counter()
+    runs = [r for res in _map(_run, tasks, args.jobs) for r in res]
+    print(
+        f"bench_accuracy --load-changes: {len(runs)} drives (+300 kg at 300 s), TLS, "
+        f"wall {time.perf_counter() - wall0:.0f} s"
+    )
+    ok = n_valid = inside = 0
+    late: list[float] = []
+    for nz in noises:
+        print(f"\n== noise {nz:g}")
+        print(lc_table([r for r in runs if r.task.noise == nz]))
+    for r in runs:
+        flagged = [t for t, st in zip(r.t, r.status, strict=True) if st == "LOAD_CHANGE"]
+        flagged = [t for t in flagged if t >= 300.0]
+        back = time_within(r, 1.0, 300.0)
+        ok += bool(flagged) and back is not None and back <= 600.0
+        late += [abs(e) for t, e in zip(r.t, r.err, strict=True) if t >= 400.0]
+        if flagged:
+            for t, st, ins in zip(r.t, r.status, r.inside, strict=True):
+                if t >= flagged[0] and st == "VALID":
+                    n_valid += 1
+                    inside += ins
+    print(
+        f"\nflagged and back within 1 % within 300 s: {ok}/{len(runs)}; after the flag, ±2σ of the"
+        f" VALID reports holds the truth in {100 * inside / max(n_valid, 1):.1f} % of {n_valid};"
+        f" |error| after 400 s: median {statistics.median(late):.2f} %,"
+        f" mean {statistics.fmean(late):.2f} %"
+    )
+    return 0
+
+
 #: Forces the estimator's model (eq. 11/13) lacks, as ``B − A·x_true`` splits them (``--project``).
 FORCES = ("wind", "cornering", "spin", "accel_bias")
 
@@ -531,7 +576,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="instead of the grid's goals: the mass error each unmodelled force causes per drive",
     )
+    ap.add_argument(
+        "--load-changes",
+        metavar="SEEDS",
+        help="instead of the grid: +300 kg at 300 s on every profile at noise 1 and 3 for these"
+        " comma-separated seeds (e.g. 101,102,103; 104,105,106 as a hold-out)",
+    )
     args = ap.parse_args(argv)
+    if args.load_changes:
+        return load_changes(args, [int(x) for x in args.load_changes.split(",") if x])
     if args.attribute:
         return attribute(args)
     if args.project:
