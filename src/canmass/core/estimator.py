@@ -465,6 +465,15 @@ class ScoreStats:
         return obj
 
 
+def _honest(cov: np.ndarray, sandwich: np.ndarray | None, index: int) -> float:
+    """The larger of the classical and the batch-means sandwich variance of ``x[index]``; inf
+    without a sandwich (too few batches) or for a variance that is not a finite number >= 0."""
+    if sandwich is None:
+        return math.inf
+    var = max(float(cov[index, index]), float(sandwich[index, index]))
+    return var if var >= 0 and math.isfinite(var) else math.inf
+
+
 def _map_pairs(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``Σ_ab q[i,a,j,b]·t[a,c]·t[b,d]``: products of batch summaries ``W ⊗ W`` mapped by
     ``ξ = T·ξ_sub`` (two tensordots; one three-operand einsum loops over every index at once
@@ -664,28 +673,30 @@ class MassEstimator:
     ) -> float:
         """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution): its own
         fit's, also after a load change (:meth:`_model_x`)."""
+        sol = self._model(wind, overrun)
+        if sol is None:
+            return math.inf
+        return _honest(sol[1], self._sandwich(wind, overrun, groups), index)
 
-        def var() -> float:
+    def _sandwich(self, wind: bool, overrun: str, groups: bool = True) -> np.ndarray | None:
+        """A model's batch-means sandwich covariance (:meth:`ScoreStats.covariance`; None: no
+        solution, or too few batches), once per state: :meth:`_model_var` and
+        :meth:`_model_cov` both need it."""
+
+        def sandwich() -> np.ndarray | None:
             sol = self._model(wind, overrun)
-            return math.inf if sol is None else self._honest_var(*sol, groups, index)
+            return None if sol is None else self.stats.covariance(sol[0], sol[2], groups, sol[3])
 
-        return self._memo(("var", wind, overrun, groups, index), var)
+        return self._memo(("sandwich", wind, overrun, groups), sandwich)
 
     def _model_cov(self, wind: bool, overrun: str) -> np.ndarray | None:
         """A model's covariance matrix (None: no solution): the batch-means sandwich where there
         is one and its mass variance is at least the classical one, else the classical."""
-
-        def cov() -> np.ndarray | None:
-            sol = self._model(wind, overrun)
-            if sol is None:
-                return None
-            x, c, corr, keep = sol
-            s = self.stats.covariance(x, corr, True, keep)
-            return (
-                s if s is not None and s[MASS_INDEX, MASS_INDEX] >= c[MASS_INDEX, MASS_INDEX] else c
-            )
-
-        return self._memo(("cov", wind, overrun), cov)
+        sol = self._model(wind, overrun)
+        if sol is None:
+            return None
+        c, s = sol[1], self._sandwich(wind, overrun)
+        return s if s is not None and s[MASS_INDEX, MASS_INDEX] >= c[MASS_INDEX, MASS_INDEX] else c
 
     def _model_x(self, wind: bool, overrun: str) -> np.ndarray | None:
         """A model's ``x`` (None: no solution): its own fit, and after a load change that fit
@@ -708,10 +719,12 @@ class MassEstimator:
                 return None
             x, _, _, keep = sol
             env, env_cov = self._env, self._env_cov
+            if env is None or env_cov is None:
+                return x
             fitted = range(self.n_inputs) if keep is None else keep
-            h = [j for j in sorted(env or {}) if j in fitted]
+            h = [j for j in sorted(env) if j in fitted]
             cov = self._model_cov(wind, overrun)
-            if env is None or env_cov is None or not h or cov is None:
+            if not h or cov is None:
                 return x
             try:
                 gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
@@ -874,12 +887,7 @@ class MassEstimator:
         index: int = MASS_INDEX,
     ) -> float:
         """The variance :meth:`mass_std` reports for one solution's ``x[index]`` (inf if none)."""
-        var = float(cov[index, index])
-        sandwich = self.stats.covariance(x, corr, groups, keep)
-        if sandwich is None:
-            return math.inf
-        var = max(var, float(sandwich[index, index]))
-        return var if var >= 0 and math.isfinite(var) else math.inf
+        return _honest(cov, self.stats.covariance(x, corr, groups, keep), index)
 
     # -- helpers ------------------------------------------------------------------------------
     def _restart(self) -> None:
