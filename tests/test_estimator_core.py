@@ -21,6 +21,18 @@ def _est(cls=MassEstimator, settings: EstimatorSettings | None = None, **kw):
     return cls(settings or EstimatorSettings(), noise_std=filtered_noise_std(), **args)
 
 
+def _restored(est):
+    """``est`` through a JSON state round trip, restored with the arguments :func:`_est` uses."""
+    return type(est).from_dict(
+        json.loads(json.dumps(est.to_dict())),
+        EstimatorSettings(),
+        mass_min_kg=1000.0,
+        mass_max_kg=4000.0,
+        noise_std=filtered_noise_std(),
+        mass_prior_kg=2100.0,
+    )
+
+
 def _feed(est, rows, step: int = 10, t_stop: float | None = None):
     out = []
     for i in range(0, len(rows.t), step):
@@ -93,15 +105,7 @@ def test_round_trip_continues_identically(cls) -> None:
     half = int(0.45 * len(rows.t)) + 3  # mid-batch
     a = _est(cls)
     a.update(rows.t[:half], rows.A[:half], rows.B[:half])
-    state = json.loads(json.dumps(a.to_dict()))
-    b = cls.from_dict(
-        state,
-        EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        noise_std=filtered_noise_std(),
-        mass_prior_kg=2100.0,
-    )
+    b = _restored(a)
     for i in range(half, len(rows.t), 7):
         a.update(rows.t[i : i + 7], rows.A[i : i + 7], rows.B[i : i + 7])
         b.update(rows.t[i : i + 7], rows.A[i : i + 7], rows.B[i : i + 7])
@@ -212,12 +216,5 @@ def test_cached_solutions_follow_every_change_of_state(cls) -> None:
     assert est.mass_std() == fresh_std(est)
     if cls is MassEstimator:  # TLS: the accelerometer's noise enters the solution
         assert est.mass_std() != before
-    back = cls.from_dict(
-        json.loads(json.dumps(est.to_dict())),
-        EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        noise_std=filtered_noise_std(),
-        mass_prior_kg=2100.0,
-    )
+    back = _restored(est)
     assert back.mass_std() == fresh_std(back) == est.mass_std()

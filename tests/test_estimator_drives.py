@@ -148,19 +148,12 @@ def test_a_load_change_carries_the_drag_over_but_not_after_parking() -> None:
     """After a confirmed change the restarted solver keeps what it knew of the drag coefficient
     (and of the wind, when in use) as ``_env``, saved with the state; parked (a restore, or a
     long gap: ``note_stop(parked=True)``) before the change, nothing is carried over."""
-    import json
+    from test_estimator_core import _restored
 
     rows, est, _ = _run(0, stop_at_s=300.0, **LOAD_STEP)
     assert est.counters["load_changes"] >= 1
     assert est._env is not None and 2 in est._env and np.isfinite(est._env[2])
-    back = MassEstimator.from_dict(
-        json.loads(json.dumps(est.to_dict())),
-        EstimatorSettings(),
-        mass_min_kg=1000.0,
-        mass_max_kg=4000.0,
-        noise_std=filtered_noise_std(),
-        mass_prior_kg=2100.0,
-    )
+    back = _restored(est)
     assert back._env == est._env
     assert np.array_equal(back._env_cov, est._env_cov)
     assert back.estimate(1e3).mass_kg == est.estimate(1e3).mass_kg

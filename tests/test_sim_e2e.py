@@ -35,6 +35,27 @@ def _simulated_replay(**sim: object) -> tuple:
     return p, out, res, float(res.truth["t0"])
 
 
+def _load_change_replay(profile: str, seed: int, noise: float) -> tuple:
+    """:func:`_simulated_replay` of 600 s at 2038 kg with +300 kg at 300 s."""
+    return _simulated_replay(
+        mass_kg=2038.0,
+        profile=profile,
+        duration_s=600.0,
+        seed=seed,
+        noise_scale=noise,
+        load_changes=[(300.0, 2338.0)],
+    )
+
+
+def _assert_within_1_percent_from(out: list, t0: float, t_from: float, truth_kg: float) -> None:
+    """Every estimate from ``t_from`` (s after the drive's start ``t0``) on is within 1 % of
+    ``truth_kg`` (and there is one)."""
+    late = [e for e in out if e.t - t0 >= t_from]
+    assert late
+    worst = max(late, key=lambda e: abs(e.mass_kg / truth_kg - 1.0))
+    assert abs(worst.mass_kg / truth_kg - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
+
+
 def test_short_high_dynamics_drive_replays_within_1_percent(tmp_path: Path) -> None:
     """Four minutes of sporty driving (the paper's GT car, 2038 kg, default noise)."""
     final, truth = _replay_final(
@@ -194,14 +215,7 @@ def test_a_load_change_on_the_highway_is_found_in_the_batches_since_the_stop() -
     from canmass.core.estimator import Status
     from canmass.sim.scenario import mass_at
 
-    _, out, res, t0 = _simulated_replay(
-        mass_kg=2038.0,
-        profile="highway",
-        duration_s=600.0,
-        seed=101,
-        noise_scale=3.0,
-        load_changes=[(300.0, 2338.0)],
-    )
+    _, out, res, t0 = _load_change_replay("highway", seed=101, noise=3.0)
     assert mass_at(res.truth, 600.0) == 2338.0
     flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
     assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
@@ -216,14 +230,7 @@ def test_the_armed_load_test_keeps_the_std_it_had_at_the_stop() -> None:
     within 1 % (measured +0.43 %; −0.92 % since the restart keeps the drag and wind it knew)."""
     from canmass.core.estimator import Status
 
-    _, out, _, t0 = _simulated_replay(
-        mass_kg=2038.0,
-        profile="highway",
-        duration_s=600.0,
-        seed=103,
-        noise_scale=3.0,
-        load_changes=[(300.0, 2338.0)],
-    )
+    _, out, _, t0 = _load_change_replay("highway", seed=103, noise=3.0)
     flagged = [e.t - t0 for e in out if e.status is Status.LOAD_CHANGE]
     assert flagged and 300.0 < flagged[0] < 450.0, flagged[:1]
     assert abs(out[-1].mass_kg / 2338.0 - 1.0) <= 0.01, out[-1]
@@ -236,19 +243,9 @@ def test_a_restart_after_a_load_change_leaves_out_the_batch_across_the_stop() ->
     report from 400 s on is within 1 % of the new mass (measured: from 343 s)."""
     from canmass.core.estimator import Status
 
-    _, out, _, t0 = _simulated_replay(
-        mass_kg=2038.0,
-        profile="low",
-        duration_s=600.0,
-        seed=101,
-        noise_scale=1.0,
-        load_changes=[(300.0, 2338.0)],
-    )
+    _, out, _, t0 = _load_change_replay("low", seed=101, noise=1.0)
     assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
-    late = [e for e in out if e.t - t0 >= 400.0]
-    assert late
-    worst = max(late, key=lambda e: abs(e.mass_kg / 2338.0 - 1.0))
-    assert abs(worst.mass_kg / 2338.0 - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
+    _assert_within_1_percent_from(out, t0, 400.0, 2338.0)
 
 
 def test_a_restart_keeps_the_drag_and_wind_it_knew_before_the_change() -> None:
@@ -259,19 +256,9 @@ def test_a_restart_keeps_the_drag_and_wind_it_knew_before_the_change() -> None:
     change, every report from 480 s on is within 1 % of the new mass (measured: worst −0.8 %)."""
     from canmass.core.estimator import Status
 
-    _, out, _, t0 = _simulated_replay(
-        mass_kg=2038.0,
-        profile="low",
-        duration_s=600.0,
-        seed=103,
-        noise_scale=1.0,
-        load_changes=[(300.0, 2338.0)],
-    )
+    _, out, _, t0 = _load_change_replay("low", seed=103, noise=1.0)
     assert any(e.status is Status.LOAD_CHANGE and e.t - t0 > 300.0 for e in out)
-    late = [e for e in out if e.t - t0 >= 480.0]
-    assert late
-    worst = max(late, key=lambda e: abs(e.mass_kg / 2338.0 - 1.0))
-    assert abs(worst.mass_kg / 2338.0 - 1.0) <= 0.01, (worst.t - t0, worst.mass_kg)
+    _assert_within_1_percent_from(out, t0, 480.0, 2338.0)
 
 
 def test_the_overrun_model_setting_fixes_the_ecu_convention() -> None:
