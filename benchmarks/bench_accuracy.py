@@ -213,6 +213,18 @@ def time_within(r: RunResult, band: float = 1.0, t_from: float = 0.0) -> float |
     return later[0] if later else None
 
 
+def flags_after(r: RunResult, t_from: float) -> list[float]:
+    """Times of the LOAD_CHANGE reports at or after ``t_from``."""
+    return [t for t, s in zip(r.t, r.status, strict=True) if s == "LOAD_CHANGE" and t >= t_from]
+
+
+def recovered(r: RunResult, t_lc: float, within: float = 300.0) -> bool:
+    """The load change at ``t_lc`` is flagged, and the estimate is back within 1 % of the new
+    mass for good within ``within`` s of it."""
+    back = time_within(r, 1.0, t_lc)
+    return bool(flags_after(r, t_lc)) and back is not None and back - t_lc <= within
+
+
 def coverage(runs: list[RunResult]) -> tuple[float, int]:
     inside = [i for r in runs for i, s in zip(r.inside, r.status, strict=True) if s == "VALID"]
     return (sum(inside) / len(inside) if inside else math.nan), len(inside)
@@ -253,8 +265,7 @@ def lc_table(runs: list[RunResult]) -> str:
     ]
     for r in runs:
         t_lc = r.task.load_change[0] if r.task.load_change else math.nan
-        flagged = [t for t, s in zip(r.t, r.status, strict=True) if s == "LOAD_CHANGE"]
-        flagged = [t for t in flagged if t >= t_lc]
+        flagged = flags_after(r, t_lc)
         back = time_within(r, 1.0, t_lc)
         lines.append(
             f"{r.task.mass:5.0f} {r.task.profile:<7} {r.task.seed:4d} |"
@@ -344,12 +355,7 @@ def goals(grid: dict[str, list[RunResult]], lc: list[RunResult], wall_s: float) 
     if lc:
         ok_runs = 0
         for r in lc:
-            t_lc = r.task.load_change[0]
-            flagged = any(
-                s == "LOAD_CHANGE" and t >= t_lc for t, s in zip(r.t, r.status, strict=True)
-            )
-            back = time_within(r, 1.0, t_lc)
-            ok_runs += flagged and back is not None and back - t_lc <= 300.0
+            ok_runs += recovered(r, r.task.load_change[0])
         line(
             ok_runs == len(lc),
             f"+300 kg at 300 s flagged LOAD_CHANGE and within 1 % of the new mass within 300 s:"
@@ -432,10 +438,8 @@ def load_changes(args: argparse.Namespace, seeds: list[int]) -> int:
         print(f"\n== noise {nz:g}")
         print(lc_table([r for r in runs if r.task.noise == nz]))
     for r in runs:
-        flagged = [t for t, st in zip(r.t, r.status, strict=True) if st == "LOAD_CHANGE"]
-        flagged = [t for t in flagged if t >= 300.0]
-        back = time_within(r, 1.0, 300.0)
-        ok += bool(flagged) and back is not None and back <= 600.0
+        flagged = flags_after(r, 300.0)
+        ok += recovered(r, 300.0)
         late += [abs(e) for t, e in zip(r.t, r.err, strict=True) if t >= 400.0]
         if flagged:
             for t, st, ins in zip(r.t, r.status, r.inside, strict=True):
