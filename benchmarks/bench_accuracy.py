@@ -54,6 +54,7 @@ class Task:
     variant: str = "physics"
     disturbances: tuple[str, ...] | None = None  #: overrides the variant's disturbances
     overrun_model: str | None = None  #: the estimator's ``overrun_model`` (None: the config's)
+    torque_offset: float = 0.0  #: error of the simulated ECU torque signals, N m
 
 
 @dataclass
@@ -94,6 +95,7 @@ def _simulate(task: Task):
         noise_scale=task.noise,
         load_changes=lc,
         db=db,
+        torque_offset_nm=task.torque_offset,
         **{
             **VARIANTS[task.variant],
             **({"disturbances": task.disturbances} if task.disturbances is not None else {}),
@@ -565,6 +567,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
     ap.add_argument(
+        "--torque-offset",
+        type=float,
+        default=0.0,
+        metavar="NM",
+        help="sensitivity: the simulated ECU torque signals err by NM while a gear is engaged (0)",
+    )
+    ap.add_argument(
         "--profile",
         action="append",
         choices=("low", "high", "urban", "highway"),
@@ -605,6 +614,7 @@ def main(argv: list[str] | None = None) -> int:
         variant=args.variant,
         disturbances=dist,
         overrun_model=om,
+        torque_offset=args.torque_offset,
     )
     lc_tasks = (
         []
@@ -621,6 +631,7 @@ def main(argv: list[str] | None = None) -> int:
                 variant=args.variant,
                 disturbances=dist,
                 overrun_model=om,
+                torque_offset=args.torque_offset,
             )
             for p in (args.profile or PROFILES)
             for m in MASSES
@@ -643,6 +654,7 @@ def main(argv: list[str] | None = None) -> int:
         f"simulator variant {args.variant}"
         + (f" disturbances {','.join(dist) or 'none'}" if dist is not None else "")
         + (f" overrun_model {om}" if om is not None else "")
+        + (f" torque offset {args.torque_offset:+g} N m" if args.torque_offset else "")
         + f", wall {wall:.0f} s"
     )
     sim_s = sum(r.sim_s for r in results if r.method in ("tls",)) / max(1, len(tasks) + len(lc))

@@ -210,3 +210,34 @@ def test_roles_sharing_a_signal_are_warned_about(tmp_path: Path) -> None:
     warnings = shared_signal_warnings(load_config(p))
     assert len(warnings) == 1 and "vehicle_speed" in warnings[0] and "wheel_speed_rl" in warnings[0]
     assert shared_signal_warnings(load_config()) == []
+
+
+def test_torque_offset_shifts_the_torque_signals_while_a_gear_is_engaged(cfg) -> None:
+    """``torque_offset_nm`` (the sensitivity study's ECU torque error) moves the decoded clutch
+    and engine torque by the offset, to the DBC's resolution, in every frame sent with a gear in,
+    and leaves frames with the clutch open and all other messages as they were."""
+    db = load_dbc(cfg.dbc).db
+    kw = {"mass_kg": 2038, "profile": "urban", "duration_s": 60, "seed": 4}
+    base = simulate(cfg, **kw)
+    off = simulate(cfg, **kw, torque_offset_nm=7.0)
+    assert off.truth["torque_offset_nm"] == 7.0 and base.truth["torque_offset_nm"] == 0.0
+    assert np.array_equal(base.frames.timestamp, off.frames.timestamp)
+    msg = db.get_message_by_name("EngineTorque")
+    gear = base.drive.gear
+    seen = {True: 0, False: 0}
+    for f0, f1 in zip(base.frames, off.frames, strict=True):
+        if f0.arbitration_id != msg.frame_id:
+            assert f0.data == f1.data
+            continue
+        # the frame samples the drive a few ms before its timestamp: away from a gear change
+        k = int((f0.timestamp - base.truth["t0"]) / 1e-3)
+        near = gear[max(0, k - 50) : k + 1]
+        if len(near) == 0 or near.min() != near.max():
+            continue
+        a, b = db.decode_message(msg.frame_id, f0.data), db.decode_message(msg.frame_id, f1.data)
+        engaged = bool(near[0] != 0)
+        for sig in ("ClutchTorque", "EngineTorque"):
+            step = msg.get_signal_by_name(sig).scale
+            assert b[sig] - a[sig] == pytest.approx(7.0 if engaged else 0.0, abs=step), sig
+        seen[engaged] += 1
+    assert seen[True] > 1000 and seen[False] > 50

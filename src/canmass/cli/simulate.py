@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -39,6 +40,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--noise", type=float, default=1.0, metavar="SCALE", help="sensor noise scale (1)"
     )
+    p.add_argument(
+        "--torque-offset",
+        type=float,
+        default=0.0,
+        metavar="NM",
+        help="error of the ECU's torque signals while a gear is engaged (0: exact)",
+    )
     p.set_defaults(func=run)
 
 
@@ -70,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--duration: must be > 0, got {args.duration:g}")
     if not args.noise >= 0:
         return fail(f"--noise: must be >= 0, got {args.noise:g}")
+    if not math.isfinite(args.torque_offset):
+        return fail(f"--torque-offset: must be a number of N m, got {args.torque_offset:g}")
     try:
         cfg = load_config(args.config)
     except ConfigError as e:
@@ -103,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             seed=args.seed,
             noise_scale=args.noise,
+            torque_offset_nm=args.torque_offset,
             load_changes=changes,
             db=db,
         )

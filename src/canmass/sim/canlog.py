@@ -36,6 +36,8 @@ from canmass.sim.physics import DT, Drive
 
 #: Roles whose value is a state (flag, gear): no unit conversion (as in the decoder's contract).
 UNITLESS_ROLES = frozenset({"brake", "gear"})
+#: Roles an ECU computes from its torque model (``torque_offset_nm`` of :func:`encode_drive`).
+TORQUE_ROLES = frozenset({"clutch_torque", "engine_torque", "motor_torque"})
 _SPEED_ROLES = frozenset(
     {"vehicle_speed", "wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr"}
 )
@@ -294,8 +296,15 @@ def encode_drive(
     t0: float = T0,
     loss: float = LOSS_PROBABILITY,
     channel: str = "can0",
+    torque_offset_nm: float = 0.0,
 ) -> tuple[Frames, dict[str, float]]:
-    """Sample and encode ``drive`` into CAN frames; returns them and each message's period."""
+    """Sample and encode ``drive`` into CAN frames; returns them and each message's period.
+
+    ``torque_offset_nm``: an error of the ECU's torque model (friction and pumping losses that
+    are off), added to every torque role while a gear is engaged; 0 (the default) is a perfect
+    torque signal. Off by default because the paper's model, and so the estimator, assume the
+    torque is right; a sensitivity study turns it on (``bench_accuracy --torque-offset``).
+    """
     duration = float(len(drive.t)) * DT
     by_name = {m.name: m for m in db.messages}
     per_msg: dict[str, list[tuple[str, object]]] = {}
@@ -336,6 +345,8 @@ def encode_drive(
             if role not in cache:
                 cache[role] = role_values(drive, role)
             si = cache[role][j]
+            if torque_offset_nm and role in TORQUE_ROLES:
+                si = si + np.where(drive.gear[j] != 0, torque_offset_nm, 0.0)
             std = cfg.noise(role) * noise_scale
             if std > 0 and role not in UNITLESS_ROLES:
                 noisy = si + _rng(seed, msg.frame_id, 10 + i_src).normal(0.0, std, size=n)

@@ -105,11 +105,14 @@ def simulate(
     c_x: float | None = None,
     t0: float = T0,
     efficiency_by_power_flow: bool = True,
+    torque_offset_nm: float = 0.0,
 ) -> SimResult:
     """Simulate a drive of the config's vehicle and encode it with the config's DBC.
 
     ``load_changes`` are (time s, new total mass kg); ``disturbances`` True (all), False (none)
-    or names from ``canmass.sim.physics.DISTURBANCES``. Deterministic for the same arguments.
+    or names from ``canmass.sim.physics.DISTURBANCES``; ``torque_offset_nm`` an error of the
+    ECU's torque signal (:func:`canmass.sim.canlog.encode_drive`). Deterministic for the same
+    arguments.
     """
     cfg = cfg if cfg is not None else load_config()
     if db is None:
@@ -126,7 +129,9 @@ def simulate(
         efficiency_by_power_flow=efficiency_by_power_flow,
     )
     drive = simulate_drive(cfg, spec)
-    frames, periods = encode_drive(cfg, db, drive, seed=seed, noise_scale=noise_scale, t0=t0)
+    frames, periods = encode_drive(
+        cfg, db, drive, seed=seed, noise_scale=noise_scale, t0=t0, torque_offset_nm=torque_offset_nm
+    )
     warnings = shared_signal_warnings(cfg)
     segments = []
     m, start = float(mass_kg), 0.0
@@ -146,6 +151,7 @@ def simulate(
         "profile": profile,
         "seed": int(seed),
         "noise_scale": float(noise_scale),
+        "torque_offset_nm": float(torque_offset_nm),
         "duration_s": float(duration_s),
         "t0": t0,
         "disturbances": sorted(disturbance_set(disturbances)),
