@@ -274,6 +274,7 @@ def test_open_pipeline_defaults() -> None:
     cfg, p = open_pipeline(None)
     assert cfg.force_model == "clutch_torque"
     assert p.ids == frozenset({0xC0, 0xD0, 0x130, 0x1A0, 0x1B0, 0x3A0})
-    # 3 inputs + the wind's 2 + the overrun force (exact, like g·cos α), and B
-    assert len(p.noise_std) == 7 and p.noise_std[0] == 0.0 and p.noise_std[5] == 0.0
-    assert all(s > 0 for i, s in enumerate(p.noise_std) if i not in (0, 5))
+    # 3 inputs + the wind's 2 + the torque offset's and the overrun force (exact, like
+    # g·cos α), and B
+    assert len(p.noise_std) == 8 and p.noise_std[0] == p.noise_std[5] == p.noise_std[6] == 0.0
+    assert all(s > 0 for i, s in enumerate(p.noise_std) if i not in (0, 5, 6))

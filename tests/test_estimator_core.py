@@ -149,8 +149,11 @@ def test_make_estimator_by_name() -> None:
     assert tls_est.mass_min_kg == cfg.vehicle.mass_min_kg
     assert tls_est.estimate(0).mass_kg == cfg.vehicle.mass_prior_kg
     std = default_noise_std(cfg)
-    assert std[0] == 0.0 and std[-2] == 0.0  # g·cos α and the overrun force are exact
-    assert all(s > 0 for s in (*std[1:-2], std[-1]))
+    # g·cos α, the torque offset's column and the overrun force are exact
+    assert std[0] == std[-3] == std[-2] == 0.0
+    assert all(s > 0 for s in (*std[1:-3], std[-1]))
+    assert tls_est.torque_column == len(std) - 3 and tls_est.torque_prior_nm == 10.0
+    assert tls_est.exact_columns == (0, len(std) - 3, len(std) - 2)
     assert make_estimator(cfg, noise_std=(0, 1, 2, 3)).noise_std == (0, 1, 2, 3)
     with pytest.raises(ValueError, match="unknown estimator method"):
         make_estimator(cfg, method="kalman")

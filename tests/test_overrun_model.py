@@ -173,7 +173,7 @@ def test_the_overrun_channel_is_the_force_without_losses_where_the_power_flows_b
     cfg = load_config(None)
     reg, ch, unit = _drive_then_overrun(cfg)
     xo = ch[:, reg.xo_ch]
-    assert reg.xo_ch == ch.shape[1] - 1 and overrun_column(cfg) == 5
+    assert reg.xo_ch == ch.shape[1] - 1 and overrun_column(cfg) == 6
     assert np.all(xo[:150] == 0.0)
     np.testing.assert_allclose(xo[200:], unit[200:])  # after the power flow's smoothing
     np.testing.assert_allclose(ch[200:, 3], unit[200:] / ETA)  # B: 1/η on overrun, m_rot·0
@@ -192,7 +192,7 @@ def test_a_fixed_overrun_model_has_no_overrun_column(setting: str) -> None:
     cfg = replace(base, estimator=replace(base.estimator, overrun_model=setting))
     reg, ch, unit = _drive_then_overrun(cfg)
     assert reg.xo_ch is None and overrun_column(cfg) is None
-    assert ch.shape[1] == n_channels(cfg) == CH["wy"] + 1
+    assert ch.shape[1] == n_channels(cfg) == CH["wy"] + 2  # the torque offset's channel last
     overrun_eff = 1.0 / ETA if setting == "power_flow" else ETA
     np.testing.assert_allclose(ch[200:, CH["B"]], unit[200:] * overrun_eff)
     np.testing.assert_allclose(ch[:100, CH["B"]], unit[:100] * ETA)

@@ -90,7 +90,8 @@ def test_a_raw_yaw_rate_costs_no_precision(replayed, frames, tmp_path) -> None: 
         doc["signals"]["yaw_rate"] = {"message": "KINEMATICS", "signal": "YAW_RATE"}
 
     pipe, out = _replay(_variant(tmp_path, add_yaw), frames)
-    assert pipe.estimator.n_inputs == 6  # the paper's 3, the wind's 2, the overrun force
+    # the paper's 3, the wind's 2, the torque offset, the overrun force
+    assert pipe.estimator.n_inputs == 7
     assert not pipe.estimator._wind_used
     ref = replayed[1][-1]
     assert out[-1].mass_kg == pytest.approx(ref.mass_kg, rel=1e-9)

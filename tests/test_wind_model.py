@@ -40,12 +40,13 @@ def _no_wind(cfg):  # type: ignore[no-untyped-def]
 def test_default_config_uses_the_wind_model_and_can_switch_it_off() -> None:
     cfg = load_config(None)
     assert wind_on(cfg) and "yaw_rate" in used_roles(cfg)
-    assert n_channels(cfg) == CH["wy"] + 2  # the wind's 2 channels, then the overrun force
-    assert len(column_noise_std(cfg, (0.145, 10.0))) == 7
+    # the wind's 2 channels, then the torque offset's and the overrun force
+    assert n_channels(cfg) == CH["wy"] + 3
+    assert len(column_noise_std(cfg, (0.145, 10.0))) == 8
     off = _no_wind(cfg)
     assert not wind_on(off) and "yaw_rate" not in used_roles(off)
-    assert n_channels(off) == CH["wx"] + 1
-    assert len(column_noise_std(off, (0.145, 10.0))) == 5
+    assert n_channels(off) == CH["wx"] + 2
+    assert len(column_noise_std(off, (0.145, 10.0))) == 6
 
 
 def test_wind_model_must_be_a_boolean(tmp_path) -> None:

@@ -222,6 +222,10 @@ class EstimatorSettings:
     #: neither (fitted; ``canmass.core.estimator``, overrun models); ``power_flow`` and
     #: ``constant`` fix 1/η or η for a car whose ECU convention is known
     overrun_model: str = "learn"
+    #: prior std (N·m) of a constant error of the torque signal (an ECU torque model's friction
+    #: and pumping terms): the offset is fitted as one more column and held to 0 by this prior
+    #: where the data cannot tell it (``canmass.core.estimator``, torque offset); 0: not fitted
+    torque_offset_prior_nm: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -615,6 +619,16 @@ def parse_config(data: Any, path: Path) -> Config:
         learn_delay=r.flag(e_m, "learn_delay", "estimator", ed.learn_delay),
         overrun_model=r.choice(
             e_m, "overrun_model", "estimator", OVERRUN_MODEL_CHOICES, ed.overrun_model
+        ),
+        torque_offset_prior_nm=float(
+            r.number(
+                e_m,
+                "torque_offset_prior_nm",
+                "estimator",
+                ed.torque_offset_prior_nm,
+                lo=0.0,
+                hi=1000.0,
+            )
         ),
     )
 

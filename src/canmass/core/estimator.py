@@ -99,7 +99,12 @@ from scipy.special import stdtrit
 
 from canmass.config import Config, EstimatorSettings
 from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
-from canmass.core.regress import N_MODEL_COLUMNS, overrun_column
+from canmass.core.regress import (
+    N_MODEL_COLUMNS,
+    extra_channels,
+    overrun_column,
+    torque_offset_column,
+)
 from canmass.core.rls import RecursiveLS
 from canmass.core.tls import IncrementalTLS, tls_solve
 from canmass.core.types import REVISIONS, Estimate, Status
@@ -217,6 +222,21 @@ def overrun_weight(z_used: float, z_other: float) -> float:
     coefficient's distance from each convention's value in its σ)."""
     e = 0.5 * (z_other * z_other - z_used * z_used)
     return 0.0 if e > 700.0 else 1.0 / (1.0 + math.exp(e))
+
+
+def offset_weight(x: float, var: float, prior_var: float) -> float:
+    """Posterior probability that the torque signal has an offset, against none (prior odds
+    1:1): the Bayes factor of a coefficient ``x`` fitted with variance ``var`` under the prior
+    ``N(0, prior_var)`` against it being 0, ``N(x; 0, var + prior_var) / N(x; 0, var)``. 0.5
+    when the data cannot tell (``var`` not finite)."""
+    if not (math.isfinite(x) and math.isfinite(var) and var > 0 and prior_var > 0):
+        return 0.5
+    log_bf = -0.5 * math.log1p(prior_var / var) + 0.5 * x * x * prior_var / (
+        var * (var + prior_var)
+    )
+    if log_bf < -700.0:
+        return 0.0
+    return 1.0 if log_bf > 700.0 else 1.0 / (1.0 + math.exp(-log_bf))
 
 
 def bartlett(dt: float, bandwidth: float) -> float:
@@ -521,6 +541,8 @@ class MassEstimator:
         rows_hz: float = 10.0,
         overrun_column: int | None = None,
         overrun_alt: float = 0.0,
+        torque_column: int | None = None,
+        torque_prior_nm: float = 0.0,
     ) -> None:
         if not mass_min_kg < mass_max_kg:
             raise ValueError(f"mass_min_kg {mass_min_kg} must be below mass_max_kg {mass_max_kg}")
@@ -548,9 +570,26 @@ class MassEstimator:
         #: efficiency, 1/η − η (see OVERRUN_MODELS); None: no such column
         self.overrun_column = overrun_column
         self.overrun_alt = float(overrun_alt)
-        extra = () if overrun_column is None else (overrun_column,)
+        if torque_column is not None and (
+            not N_INPUTS <= torque_column < self.n_inputs or torque_column == overrun_column
+        ):
+            raise ValueError(f"torque_column {torque_column} is not a free extra column")
+        if torque_column is not None and not (
+            math.isfinite(torque_prior_nm) and torque_prior_nm > 0
+        ):
+            raise ValueError(
+                f"torque_prior_nm must be > 0 with a torque column, got {torque_prior_nm}"
+            )
+        #: the column of the force per N·m of torque signal (exact) and the prior std of its
+        #: coefficient, the torque signal's offset (N·m; see :meth:`_with_prior`); None: none
+        self.torque_column = torque_column
+        self.torque_prior_nm = float(torque_prior_nm)
+        self._torque_weight = 0.5  #: of the offset's model, after the latest refresh
+        extra = tuple(sorted(j for j in (overrun_column, torque_column) if j is not None))
         self.exact_columns: tuple[int, ...] = (*EXACT_COLUMNS, *extra)
-        self._wind_cols = [j for j in range(N_INPUTS, self.n_inputs) if j != overrun_column]
+        self._wind_cols = [
+            j for j in range(N_INPUTS, self.n_inputs) if j not in (overrun_column, torque_column)
+        ]
         self._overrun = OVERRUN_MODELS[0]  #: a property of the car: kept over load changes
         #: the fitted coefficient's z against each convention, after the latest choice (or None)
         self._overrun_z: dict[str, float] | None = None
@@ -636,10 +675,15 @@ class MassEstimator:
             return None
         return r.x, r.covariance, r.correction
 
-    def _columns(self, wind: bool, overrun: str) -> tuple[list[int], dict[int, float]]:
+    def _columns(
+        self, wind: bool, overrun: str, torque: bool = True
+    ) -> tuple[list[int], dict[int, float]]:
         """Fitted columns and held ones (column → value) of a model: the paper's 3, the wind's
-        two with ``wind``, the overrun column as ``overrun`` (one of OVERRUN_MODELS) says."""
+        two with ``wind``, the torque offset's with ``torque``, the overrun column as
+        ``overrun`` (one of OVERRUN_MODELS) says."""
         keep = list(range(N_INPUTS)) + (self._wind_cols if wind else [])
+        if self.torque_column is not None and torque:
+            keep.append(self.torque_column)
         fixed: dict[int, float] = {}
         xo = self.overrun_column
         if xo is not None and overrun == "fitted":
@@ -662,43 +706,89 @@ class MassEstimator:
         return self._memo_vals[key]
 
     def _model(
-        self, wind: bool, overrun: str
+        self, wind: bool, overrun: str, torque: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
         """``(x, classical covariance, noise correction C, keep)`` of a model (:meth:`_columns`),
         padded to all columns (a held column at its value), or None; ``keep`` None: all."""
-        return self._memo(("model", wind, overrun), lambda: self._solve_model(wind, overrun))
+        return self._memo(
+            ("model", wind, overrun, torque), lambda: self._solve_model(wind, overrun, torque)
+        )
 
     def _model_var(
-        self, wind: bool, overrun: str, groups: bool = True, index: int = MASS_INDEX
+        self,
+        wind: bool,
+        overrun: str,
+        groups: bool = True,
+        index: int = MASS_INDEX,
+        torque: bool = True,
     ) -> float:
         """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution): its own
         fit's, also after a load change (:meth:`_model_x`)."""
-        sol = self._model(wind, overrun)
+        sol = self._model(wind, overrun, torque)
         if sol is None:
             return math.inf
-        return _honest(sol[1], self._sandwich(wind, overrun, groups), index)
+        sandwich = self._sandwich(wind, overrun, groups, torque)
+        if sandwich is not None:
+            sandwich = self._with_prior(sandwich, sol[3])
+        return _honest(self._with_prior(sol[1], sol[3]), sandwich, index)
 
-    def _sandwich(self, wind: bool, overrun: str, groups: bool = True) -> np.ndarray | None:
+    def _with_prior(self, cov: np.ndarray, keep: list[int] | None) -> np.ndarray:
+        """A model's covariance after the torque offset's prior (beyond the paper).
+
+        The torque signal of an ECU is a model value. Its friction and pumping terms can be a few
+        N·m off, and that error reaches the force through the gear ratio. It is largest in the
+        low gears, where the strong accelerations are, so it does not average out: +5 N·m read
+        sporty drives 0.6 % high, with ±2σ holding the truth in 37 % of the VALID reports.
+        The offset is one more exact column (the force of one N·m, :mod:`canmass.core.regress`)
+        with a Gaussian prior ``N(0, torque_prior_nm²)``. Its update is a measurement of the
+        coefficient as 0: ``x ← x − Σ·e·x_T/(Σ_TT + σ_T²)``, ``Σ ← Σ − Σ·e·eᵀ·Σ/(Σ_TT + σ_T²)``
+        (``e`` the column's unit vector, Σ the fit's covariance). Where the gears vary, the data
+        tell the offset and the prior hardly counts. On a drive in a few high gears the column
+        is nearly the constant one (``m·f_r``'s), the data cannot tell the offset, and the prior
+        holds it near 0 with a std that still counts in the mass's."""
+        j = self.torque_column
+        if j is None or (keep is not None and j not in keep):
+            return cov
+        c = cov[:, j]
+        denom = float(c[j]) + self.torque_prior_nm**2
+        if not (math.isfinite(denom) and denom > 0):
+            return cov
+        return cov - np.outer(c, c) / denom
+
+    def _prior_x(self, x: np.ndarray, cov: np.ndarray | None, keep: list[int] | None) -> np.ndarray:
+        """``x`` after the torque offset's prior (:meth:`_with_prior`; ``cov`` the fit's)."""
+        j = self.torque_column
+        if j is None or cov is None or (keep is not None and j not in keep):
+            return x
+        denom = float(cov[j, j]) + self.torque_prior_nm**2
+        if not (math.isfinite(denom) and denom > 0):
+            return x
+        xp = x - cov[:, j] * (float(x[j]) / denom)
+        return xp if np.all(np.isfinite(xp)) else x
+
+    def _sandwich(
+        self, wind: bool, overrun: str, groups: bool = True, torque: bool = True
+    ) -> np.ndarray | None:
         """A model's batch-means sandwich covariance (:meth:`ScoreStats.covariance`; None: no
         solution, or too few batches), once per state: :meth:`_model_var` and
         :meth:`_model_cov` both need it."""
 
         def sandwich() -> np.ndarray | None:
-            sol = self._model(wind, overrun)
+            sol = self._model(wind, overrun, torque)
             return None if sol is None else self.stats.covariance(sol[0], sol[2], groups, sol[3])
 
-        return self._memo(("sandwich", wind, overrun, groups), sandwich)
+        return self._memo(("sandwich", wind, overrun, groups, torque), sandwich)
 
-    def _model_cov(self, wind: bool, overrun: str) -> np.ndarray | None:
+    def _model_cov(self, wind: bool, overrun: str, torque: bool = True) -> np.ndarray | None:
         """A model's covariance matrix (None: no solution): the batch-means sandwich where there
         is one and its mass variance is at least the classical one, else the classical."""
-        sol = self._model(wind, overrun)
+        sol = self._model(wind, overrun, torque)
         if sol is None:
             return None
-        c, s = sol[1], self._sandwich(wind, overrun)
+        c, s = sol[1], self._sandwich(wind, overrun, torque=torque)
         return s if s is not None and s[MASS_INDEX, MASS_INDEX] >= c[MASS_INDEX, MASS_INDEX] else c
 
-    def _model_x(self, wind: bool, overrun: str) -> np.ndarray | None:
+    def _model_x(self, wind: bool, overrun: str, torque: bool = True) -> np.ndarray | None:
         """A model's ``x`` (None: no solution): its own fit, and after a load change that fit
         updated with what was known before the change of the columns a load does not alter
         (:attr:`_env`: the drag coefficient and, if it was in use, the wind; the car's shape
@@ -714,26 +804,26 @@ class MassEstimator:
         fit's in 95 %."""
 
         def fuse() -> np.ndarray | None:
-            sol = self._model(wind, overrun)
+            sol = self._model(wind, overrun, torque)
             if sol is None:
                 return None
             x, _, _, keep = sol
             env, env_cov = self._env, self._env_cov
-            if env is None or env_cov is None:
+            if self.torque_column is None and (env is None or env_cov is None):
                 return x
+            cov = self._model_cov(wind, overrun, torque)
             fitted = range(self.n_inputs) if keep is None else keep
-            h = [j for j in sorted(env) if j in fitted]
-            cov = self._model_cov(wind, overrun)
-            if not h or cov is None:
-                return x
-            try:
-                gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
-            except np.linalg.LinAlgError:
-                return x
-            xf = x + gain @ (np.array([env[j] for j in h]) - x[h])
-            return xf if np.all(np.isfinite(xf)) else x
+            h = [] if env is None or env_cov is None else [j for j in sorted(env) if j in fitted]
+            if h and cov is not None and env_cov is not None and env is not None:
+                try:
+                    gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
+                    xf = x + gain @ (np.array([env[j] for j in h]) - x[h])
+                    x = xf if np.all(np.isfinite(xf)) else x
+                except np.linalg.LinAlgError:
+                    pass
+            return self._prior_x(x, cov, keep)
 
-        return self._memo(("x", wind, overrun), fuse)
+        return self._memo(("x", wind, overrun, torque), fuse)
 
     def _environment(self) -> tuple[dict[int, float], np.ndarray] | None:
         """What a load change leaves alone, from the solution in use (:meth:`_model_x`, so a
@@ -752,9 +842,9 @@ class MassEstimator:
         return {j: float(x[j]) for j in cols}, np.array(cov, dtype=float)
 
     def _solve_model(
-        self, wind: bool, overrun: str
+        self, wind: bool, overrun: str, torque: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
-        keep, fixed = self._columns(wind, overrun)
+        keep, fixed = self._columns(wind, overrun, torque)
         if len(keep) == self.n_inputs:
             full = self._full_solution()
             return None if full is None else (*full, None)
@@ -778,8 +868,9 @@ class MassEstimator:
         return self._model(self._wind_used, self._overrun)
 
     def _base_solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int] | None] | None:
-        """The same of the model's own ``N_INPUTS`` columns (the overrun column as in use)."""
-        return self._model(False, self._overrun)
+        """The same of the model's own ``N_INPUTS`` columns (the overrun column as in use, no
+        torque offset)."""
+        return self._model(False, self._overrun, torque=False)
 
     def _choose_model(self) -> None:
         """Switch to the full model (the wind model's columns) once its honest mass variance
@@ -851,6 +942,47 @@ class MassEstimator:
             return m, var
         mean = (1.0 - w) * m + w * m_o
         return mean, (1.0 - w) * (var + (m - mean) ** 2) + w * (var_o + (m_o - mean) ** 2)
+
+    def _average_torque(self, m: float, var: float) -> tuple[float, float]:
+        """Mass and variance averaged over a torque signal with an offset (the model with its
+        column and prior, :meth:`_with_prior`) and one without, by their evidence
+        (:func:`offset_weight`; beyond the paper).
+
+        The prior says how large an offset would be, not that there is one: many torque
+        signals are right, and fitting an offset that is not there costs mass information (the
+        column trades with the mass; on the accuracy benchmark's drives, which have none, the
+        median error rose from 0.24 to 0.35 %). Where the data show an offset clearly (sporty
+        drives, many gears: ±1 N·m), its model takes all the weight; where they cannot tell
+        (a few high gears), the two are mixed, with their spread in the variance."""
+        j = self.torque_column
+        if j is None:
+            return m, var
+        wind, overrun = self._wind_used, self._overrun
+        sol = self._model(wind, overrun)
+        x0 = self._model_x(wind, overrun, torque=False)
+        var0 = self._model_var(wind, overrun, torque=False)
+        if sol is None or x0 is None or not math.isfinite(var0):
+            return m, var
+        var_t = _honest(sol[1], self._sandwich(wind, overrun), j)
+        w = offset_weight(float(sol[0][j]), var_t, self.torque_prior_nm**2)
+        self._torque_weight = w
+        m0 = float(x0[MASS_INDEX])
+        mean = w * m + (1.0 - w) * m0
+        return mean, w * (var + (m - mean) ** 2) + (1.0 - w) * (var0 + (m0 - mean) ** 2)
+
+    @property
+    def torque_offset(self) -> tuple[float, float, float] | None:
+        """The torque signal's offset (N·m) fitted with its prior, its std, and the weight the
+        reported mass gives a signal with an offset (:meth:`_average_torque`); None: no column
+        or no solution."""
+        j = self.torque_column
+        if j is None:
+            return None
+        x = self._model_x(self._wind_used, self._overrun)
+        var = self._model_var(self._wind_used, self._overrun, index=j)
+        if x is None:
+            return None
+        return float(x[j]), math.sqrt(var), self._torque_weight
 
     def _other_convention(self) -> tuple[str, float] | None:
         """The overrun convention not in use and its weight, or None (no choice made yet, or a
@@ -1243,11 +1375,14 @@ class MassEstimator:
 
     def _band_solution(self, x: np.ndarray) -> np.ndarray:
         """The solution the load-change test and the running band compare batches with: with
-        extra columns (the wind model) the model's own 3 fitted to the same rows, the others 0.
-        The wind's unknowns are poorly determined until the heading has varied, and that
-        solution extrapolated to a new heading would make ordinary batches look like outliers
-        or a load change; the test keeps its behaviour without the wind model."""
-        if not self._wind_cols:
+        extra columns (the wind model, the torque offset) the model's own 3 fitted to the same
+        rows, the others 0. The wind's unknowns are poorly determined until the heading has
+        varied, and that solution extrapolated to a new heading would make ordinary batches
+        look like outliers or a load change; the test keeps its behaviour without the wind
+        model. The torque offset is as poorly determined on a drive in one or two gears (its
+        column is nearly the constant one there): it took up the new load's rolling resistance,
+        and a +300 kg change on the highway went unflagged."""
+        if not self._wind_cols and self.torque_column is None:
             return x
         base = self._base_solution()
         return x if base is None else base[0]
@@ -1311,6 +1446,7 @@ class MassEstimator:
         x = self._model_x(self._wind_used, self._overrun)
         assert x is not None
         m, var = self._average_overrun(float(x[MASS_INDEX]), var)
+        m, var = self._average_torque(m, var)
         std = min(math.sqrt(var), self._range_std())
         if m < self.mass_min_kg or m > self.mass_max_kg:
             self._mass = min(max(m, self.mass_min_kg), self.mass_max_kg)
@@ -1406,6 +1542,8 @@ class MassEstimator:
         rows_hz: float = 10.0,
         overrun_column: int | None = None,
         overrun_alt: float = 0.0,
+        torque_column: int | None = None,
+        torque_prior_nm: float = 0.0,
     ) -> MassEstimator:
         """Restore :meth:`to_dict` state; ``ValueError`` if it does not fit these settings."""
         obj = cls(
@@ -1417,6 +1555,8 @@ class MassEstimator:
             rows_hz=rows_hz,
             overrun_column=overrun_column,
             overrun_alt=overrun_alt,
+            torque_column=torque_column,
+            torque_prior_nm=torque_prior_nm,
         )
         if not isinstance(d, dict) or d.get("type") != "MassEstimator":
             raise ValueError("not a MassEstimator state")
@@ -1559,17 +1699,23 @@ def make_estimator(
         noise_std=std,
         mass_prior_kg=cfg.vehicle.mass_prior_kg,
         rows_hz=cfg.rows_hz,
-        **overrun_settings(cfg, len(std) - 1),
+        **extra_column_settings(cfg, len(std) - 1),
     )
 
 
-def overrun_settings(cfg: Config, n_inputs: int) -> dict[str, Any]:
-    """The estimator's overrun-column arguments for ``cfg`` with ``n_inputs`` columns: the
-    column (:func:`canmass.core.regress.overrun_column`) where the config has one and the
-    columns include it (noise stds naming fewer columns: none), and ``1/η − η``."""
+def extra_column_settings(cfg: Config, n_inputs: int) -> dict[str, Any]:
+    """The estimator's arguments for the exact extra columns of ``cfg`` with ``n_inputs``
+    columns: the overrun column (:func:`canmass.core.regress.overrun_column`) and ``1/η − η``,
+    the torque offset's column (:func:`canmass.core.regress.torque_offset_column`) and its
+    prior std; a column only where the config has it and the columns are all of the config's
+    (noise stds naming fewer columns: none)."""
+    full = n_inputs == N_MODEL_COLUMNS + len(extra_channels(cfg))
     xo = overrun_column(cfg)
+    xt = torque_offset_column(cfg)
     eta = cfg.vehicle.drivetrain_efficiency
     return {
-        "overrun_column": xo if xo is not None and xo == n_inputs - 1 else None,
+        "overrun_column": xo if full else None,
         "overrun_alt": 1.0 / eta - eta,
+        "torque_column": xt if full else None,
+        "torque_prior_nm": cfg.estimator.torque_offset_prior_nm,
     }

@@ -43,7 +43,13 @@ import numpy as np
 
 from canmass.config import Config
 from canmass.core.outliers import MAD_TO_SIGMA
-from canmass.core.regress import air_density, overrun_on, rotating_mass, wind_on
+from canmass.core.regress import (
+    air_density,
+    overrun_on,
+    rotating_mass,
+    torque_offset_on,
+    wind_on,
+)
 
 #: Operating point at which the raw noise stds are propagated to the columns.
 V_NOMINAL_MPS = 20.0
@@ -253,6 +259,7 @@ def column_noise_std(
 ) -> list[float]:
     """Per-column noise stds of the *filtered* [A B] (column 0, g·cos α, is exact; with the wind
     model, :func:`canmass.core.regress.wind_on`, A has its two columns before B, then the
+    torque offset's, exact, with :func:`canmass.core.regress.torque_offset_on`, and the
     overrun force's, exact, with :func:`canmass.core.regress.overrun_on`).
 
     Raw stds (``raw[role]`` where given, else ``cfg.noise(role)``) are propagated through the
@@ -302,6 +309,8 @@ def column_noise_std(
     if wind_on(cfg):  # ρ/2·A·v·cos ψ, sin ψ: the speed's white noise (the heading's is slow)
         s_w = 0.5 * rho * veh.frontal_area_m2 * s_v * gain
         out += [float(s_w), float(s_w)]
+    if torque_offset_on(cfg):  # the force per N·m of torque: exact (gear, ratios, flow)
+        out.append(0.0)
     if overrun_on(cfg):  # the overrun force: an exact column (its noise is B's, on a share of rows)
         out.append(0.0)
     return [*out, float(s_b) if s_b > 0 else B_FALLBACK_STD]

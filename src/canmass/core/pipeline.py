@@ -41,6 +41,7 @@ from canmass.core.regress import (
     EV_STALE,
     Regressor,
     RegressState,
+    torque_offset_on,
     wind_on,
 )
 from canmass.core.ringbuffer import RingBuffer
@@ -112,6 +113,8 @@ def row_model(cfg: Config, db: cantools.database.Database | None = None) -> dict
         ]
     out["environment"] = [cfg.environment.air_temperature_k, cfg.environment.air_pressure_pa]
     out["estimator.overrun_model"] = cfg.estimator.overrun_model
+    if torque_offset_on(cfg):  # the column (its prior is applied to the solution, not the rows)
+        out["estimator.torque_offset_prior_nm"] = "> 0"
     out["rows_hz"] = float(cfg.rows_hz)
     return out
 
@@ -129,7 +132,7 @@ def _check_row_model(saved: Any, cfg: Config, db: cantools.database.Database | N
         return
     if not isinstance(saved, dict):
         raise ValueError("pipeline state: bad row model")
-    changed = [k for k in now if saved.get(k) != now[k]]
+    changed = [k for k in sorted(set(now) | set(saved)) if saved.get(k) != now.get(k)]
     if changed:
         raise ValueError(
             "pipeline state: its rows were made with other settings of " + ", ".join(changed)
@@ -456,7 +459,7 @@ class Pipeline:
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
         est_cls = type(self.estimator)
-        from canmass.core.estimator import overrun_settings
+        from canmass.core.estimator import extra_column_settings
 
         from_dict = getattr(est_cls, "from_dict", None)
         if not callable(from_dict):
@@ -470,7 +473,7 @@ class Pipeline:
             noise_std=self.noise_std,
             mass_prior_kg=veh.mass_prior_kg,
             rows_hz=self.cfg.rows_hz,
-            **overrun_settings(self.cfg, len(self.noise_std) - 1),
+            **extra_column_settings(self.cfg, len(self.noise_std) - 1),
         )
         if heading is not None:
             self._rstate.heading, self._rstate.yaw_offset, self._rstate.offset_sums = heading

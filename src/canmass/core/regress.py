@@ -174,15 +174,32 @@ def overrun_on(cfg: Config) -> bool:
     return cfg.estimator.overrun_model == "learn" and not cfg.gate.exclude_overrun
 
 
+def torque_offset_on(cfg: Config) -> bool:
+    """Whether the torque-offset channel is used (``torque_offset_prior_nm`` > 0)."""
+    return cfg.estimator.torque_offset_prior_nm > 0.0
+
+
 def extra_channels(cfg: Config) -> tuple[str, ...]:
     """The channels after the wheel speeds, each one more column of A (:func:`finish_rows`):
-    the wind's two (:func:`wind_on`), then ``xo``, the overrun force (:func:`overrun_force`)."""
-    return (("wx", "wy") if wind_on(cfg) else ()) + (("xo",) if overrun_on(cfg) else ())
+    the wind's two (:func:`wind_on`), ``xt``, the force of one N·m of torque signal
+    (:func:`torque_offset_on`), then ``xo``, the overrun force (:func:`overrun_force`)."""
+    return (
+        (("wx", "wy") if wind_on(cfg) else ())
+        + (("xt",) if torque_offset_on(cfg) else ())
+        + (("xo",) if overrun_on(cfg) else ())
+    )
 
 
 def n_channels(cfg: Config) -> int:
     """Channels the regress stage produces for ``cfg`` (the extra ones only when used)."""
     return CH["wx"] + len(extra_channels(cfg))
+
+
+def torque_offset_column(cfg: Config) -> int | None:
+    """The column of A holding the force per N·m of torque signal, or None when not used."""
+    if not torque_offset_on(cfg):
+        return None
+    return N_MODEL_COLUMNS + extra_channels(cfg).index("xt")
 
 
 def overrun_column(cfg: Config) -> int | None:
@@ -291,6 +308,7 @@ class Regressor:
         self.wind = wind_on(cfg)
         self.width = n_channels(cfg)
         self.xo_ch = self.width - 1 if overrun_on(cfg) else None
+        self.xt_ch = CH["wx"] + extra_channels(cfg).index("xt") if torque_offset_on(cfg) else None
         self.track = veh.track_width_m
         s_yaw = max(cfg.noise("yaw_rate"), 1e-6)
         s_wheel_yaw = cfg.noise("wheel_speed_fl") / self.track  # std of the axles' mean
@@ -342,6 +360,9 @@ class Regressor:
         force = unit * drivetrain_efficiency(flow, self.eta, self.constant_eta)
         if self.xo_ch is not None:
             out[:, self.xo_ch] = overrun_force(unit, flow)
+        if self.xt_ch is not None:
+            per_nm = self.tractive_force({**roles, self.flow_role: np.ones(n)}, v, gear_idx, 1.0)
+            out[:, self.xt_ch] = per_nm * drivetrain_efficiency(flow, self.eta, self.constant_eta)
         if self.exclude_overrun:
             ev |= (flow < 0.0) * np.uint16(EV_OVERRUN)
         if self.model == "engine_power":
