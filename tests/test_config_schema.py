@@ -111,6 +111,10 @@ def test_invalid_yaml_names_line(tmp_path: Path) -> None:
             lambda d: d["estimator"].update(learn_overrun=False),
             "estimator.learn_overrun: was replaced by estimator.overrun_model",
         ),
+        (
+            lambda d: d["estimator"].update(torque_offset_prior_nm=-1),
+            "estimator.torque_offset_prior_nm: must be >= 0, got -1",
+        ),
     ],
 )
 def test_each_mistake_is_named(tmp_path: Path, edit, expected: str) -> None:

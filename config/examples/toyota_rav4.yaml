@@ -53,7 +53,7 @@ signals:
   # the engine, or the accelerometer's filter): over the real minute canmass check finds the
   # force T*omega/v 57 ms ahead (peak correlation 0.86; halves -47 / -81 ms, a log too short
   # for the halves to agree, so no warning), and the replay's std is smallest at 100-120 ms
-  # (55 kg). Declared conservatively as 60 ms: std 106 -> 77 kg, mass 1801 -> 1811 kg.
+  # (55 kg). Declared conservatively as 60 ms: std 130 -> 88 kg, mass 1805 -> 1815 kg.
   engine_torque: {message: GAS_PEDAL, signal: ETQREAL, delay_s: -0.06}
   engine_speed: {message: ENGINE_RPM, signal: RPM}              # rpm
   vehicle_speed: {message: SPEED, signal: SPEED}                # km/h

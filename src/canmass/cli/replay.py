@@ -136,6 +136,9 @@ def main(args: argparse.Namespace) -> int:
         learnt = pipe.learnt_delay_note()
         if learnt:
             print(f"  {learnt}", file=sys.stderr)
+        offset = torque_offset_note(pipe.estimator)
+        if offset:
+            print(f"  {offset}", file=sys.stderr)
         for ex in log.stats.examples[:3]:
             print(f"  skipped {ex}", file=sys.stderr)
     return 0
@@ -171,6 +174,19 @@ def summary(path: str, stats: Any, pipe: Any, est: Any, wall_s: float) -> str:
         f"{path}: {stats.frames} frames, {c['decoded']} decoded{extra}; {span:.1f} s of data "
         f"in {wall_s:.2f} s{speed}; rows used {c['rows_used']}/{c['rows']}; "
         f"mass {mass} {est.status.name} after {est.updates} updates"
+    )
+
+
+def torque_offset_note(est: Any) -> str:
+    """The torque signal's offset the estimator found, with its std and the weight the mass
+    gives it (``estimator.torque_offset_prior_nm``); "" without one."""
+    found = getattr(est, "torque_offset", None)
+    if found is None or not all(math.isfinite(v) for v in found):
+        return ""
+    value, std, weight = found
+    return (
+        f"torque signal offset {value:+.1f} ± {std:.1f} N·m "
+        f"(weight of a signal with an offset {weight:.2f})"
     )
 
 

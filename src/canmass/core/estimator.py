@@ -1241,7 +1241,7 @@ class MassEstimator:
             return "ok"
         g, m2, m3 = self._window_scores(x)
         dm, _ = self._offset(g, m2)
-        run_std = self.mass_std(groups=True)
+        run_std = self._test_std()
         if self._armed > 0:  # the std at the stop: batches of a new load inflate the running one
             run_std = min(run_std, self._ref_std)
         try:
@@ -1357,7 +1357,14 @@ class MassEstimator:
             self._window = []
         self._armed = LOAD_ARM_BATCHES
         self._last_stop = stop_t
-        self._ref_std = self.mass_std(groups=True)
+        self._ref_std = self._test_std()
+
+    def _test_std(self) -> float:
+        """The running mass std the load-change test compares a window with: :meth:`mass_std`
+        of the model without the torque offset, whose solution the test uses
+        (:meth:`_band_solution`); the offset's uncertainty made it too wide to see +300 kg on
+        urban drives."""
+        return math.sqrt(self._model_var(self._wind_used, self._overrun, True, torque=False))
 
     def _enough_batches(self) -> bool:
         """As many batches as VALID needs: ``min_updates`` and ``VALID_MIN_BATCHES``, the latter
