@@ -45,7 +45,8 @@ def test_replay_synthetic_log_jsonl_and_summary(synth_log, capsys) -> None:
     assert recs[-1]["status"] in ("VALID", "CONVERGING")
     err = cap.err.strip().splitlines()
     assert "frames" in err[0] and "kg" in err[0]
-    assert len(err) == 1 or (len(err) == 2 and err[1].startswith("  sensor noise measured")), err
+    notes = ("  sensor noise measured", "  torque signal offset")
+    assert len(err) <= 3 and all(e.startswith(notes) for e in err[1:]), err
     assert "Traceback" not in cap.err
 
 
@@ -57,8 +58,10 @@ def test_replay_rav4_minute_decodes_without_errors(tmp_path, capsys) -> None:
     assert cap.out == ""
     recs = _lines(out.read_text())
     assert len(recs) == 61 and recs[-1]["final"] is True
-    *_, summary, noise = cap.err.strip().splitlines()
+    *_, summary, noise, offset = cap.err.strip().splitlines()
     assert "53800 frames" in summary
+    # one minute cannot tell an offset of the torque signal: the prior's std, half the weight
+    assert offset.startswith("  torque signal offset +0.1 ± 10.0 N·m") and "0.50" in offset
     for bad in ("malformed", "short_dlc", "out_of_range", "late"):
         assert bad not in summary
     # the RAV4's accelerometer is noisier than the default guess, its speed quieter; both are

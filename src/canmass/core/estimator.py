@@ -7,7 +7,10 @@ the solver adds an online equation-error estimate to ``B`` (``adapt_output``, se
 :func:`canmass.core.tls.solve_from_r`) because unmodelled forces, not sensor noise, dominate.
 
 Extra columns (beyond the paper) follow the model's 3: the wind model's two
-(:meth:`MassEstimator._choose_model`) and the overrun force at unit efficiency
+(:meth:`MassEstimator._choose_model`), the force of one N·m of torque signal (exact; its
+coefficient is the torque signal's offset, with a prior, and the reported mass averages the
+models with and without it: :meth:`MassEstimator._with_prior`,
+:meth:`MassEstimator._average_torque`) and the overrun force at unit efficiency
 (``overrun_column``, exact; :func:`canmass.core.regress.overrun_force`). B carries the overrun
 force with 1/η; the overrun column's coefficient ``d = 1/η − k`` is 0 when the car's overrun
 efficiency k is 1/η, ``1/η − η`` when it is a constant η, anything for an ECU drag-torque model

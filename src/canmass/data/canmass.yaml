@@ -98,6 +98,9 @@ estimator:
                                    # tells from the data whether it is T*i/(eta*r), T*i*eta/r
                                    # or neither (then fitted); power_flow: T*i/(eta*r) always;
                                    # constant: T*i*eta/r always (canmass check says which)
+  torque_offset_prior_nm: 10.0     # how far off (1 sigma, N m) the ECU's torque signal may be
+                                   # by a constant: fitted where the gears vary, weighed
+                                   # against none by the evidence; 0: assume it is exact
 
 output:
   message: MassEstimate
