@@ -497,6 +497,13 @@ def _honest(cov: np.ndarray, sandwich: np.ndarray | None, index: int) -> float:
     return var if var >= 0 and math.isfinite(var) else math.inf
 
 
+def _mixture(m: float, var: float, m_o: float, var_o: float, w: float) -> tuple[float, float]:
+    """Mean and variance of the mixture ``(1 − w)·N(m, var) + w·N(m_o, var_o)``: each part's
+    variance plus its spread about the mean."""
+    mean = (1.0 - w) * m + w * m_o
+    return mean, (1.0 - w) * (var + (m - mean) ** 2) + w * (var_o + (m_o - mean) ** 2)
+
+
 def _map_pairs(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``Σ_ab q[i,a,j,b]·t[a,c]·t[b,d]``: products of batch summaries ``W ⊗ W`` mapped by
     ``ξ = T·ξ_sub`` (two tensordots; one three-operand einsum loops over every index at once
@@ -726,7 +733,8 @@ class MassEstimator:
         torque: bool = True,
     ) -> float:
         """:meth:`_honest_var` of a model's ``x[index]`` (inf when it has no solution): its own
-        fit's, also after a load change (:meth:`_model_x`)."""
+        fit's, also after a load change (:meth:`_model_x`), with the torque offset's prior
+        (:meth:`_with_prior`) where the model fits the offset."""
         sol = self._model(wind, overrun, torque)
         if sol is None:
             return math.inf
@@ -749,25 +757,33 @@ class MassEstimator:
         tell the offset and the prior hardly counts. On a drive in a few high gears the column
         is nearly the constant one (``m·f_r``'s), the data cannot tell the offset, and the prior
         holds it near 0 with a std that still counts in the mass's."""
-        j = self.torque_column
-        if j is None or (keep is not None and j not in keep):
+        prior = self._prior_update(cov, keep)
+        if prior is None:
             return cov
-        c = cov[:, j]
-        denom = float(c[j]) + self.torque_prior_nm**2
-        if not (math.isfinite(denom) and denom > 0):
-            return cov
+        _, c, denom = prior
         return cov - np.outer(c, c) / denom
 
     def _prior_x(self, x: np.ndarray, cov: np.ndarray | None, keep: list[int] | None) -> np.ndarray:
         """``x`` after the torque offset's prior (:meth:`_with_prior`; ``cov`` the fit's)."""
+        prior = self._prior_update(cov, keep)
+        if prior is None:
+            return x
+        j, c, denom = prior
+        xp = x - c * (float(x[j]) / denom)
+        return xp if np.all(np.isfinite(xp)) else x
+
+    def _prior_update(
+        self, cov: np.ndarray | None, keep: list[int] | None
+    ) -> tuple[int, np.ndarray, float] | None:
+        """``(j, Σ·e, Σ_TT + σ_T²)`` of the prior's update (:meth:`_with_prior`), or None: no
+        torque column, not fitted by this model, or no usable covariance."""
         j = self.torque_column
         if j is None or cov is None or (keep is not None and j not in keep):
-            return x
+            return None
         denom = float(cov[j, j]) + self.torque_prior_nm**2
         if not (math.isfinite(denom) and denom > 0):
-            return x
-        xp = x - cov[:, j] * (float(x[j]) / denom)
-        return xp if np.all(np.isfinite(xp)) else x
+            return None
+        return j, cov[:, j], denom
 
     def _sandwich(
         self, wind: bool, overrun: str, groups: bool = True, torque: bool = True
@@ -943,8 +959,7 @@ class MassEstimator:
         var_o = self._model_var(self._wind_used, other)
         if not (math.isfinite(m_o) and math.isfinite(var_o)):
             return m, var
-        mean = (1.0 - w) * m + w * m_o
-        return mean, (1.0 - w) * (var + (m - mean) ** 2) + w * (var_o + (m_o - mean) ** 2)
+        return _mixture(m, var, m_o, var_o, w)
 
     def _average_torque(self, m: float, var: float) -> tuple[float, float]:
         """Mass and variance averaged over a torque signal with an offset (the model with its
@@ -969,9 +984,7 @@ class MassEstimator:
         var_t = _honest(sol[1], self._sandwich(wind, overrun), j)
         w = offset_weight(float(sol[0][j]), var_t, self.torque_prior_nm**2)
         self._torque_weight = w
-        m0 = float(x0[MASS_INDEX])
-        mean = w * m + (1.0 - w) * m0
-        return mean, w * (var + (m - mean) ** 2) + (1.0 - w) * (var0 + (m0 - mean) ** 2)
+        return _mixture(float(x0[MASS_INDEX]), var0, m, var, w)
 
     @property
     def torque_offset(self) -> tuple[float, float, float] | None:
