@@ -355,3 +355,43 @@ def test_check_says_when_the_overrun_model_is_not_settled(capsys) -> None:
         line = "not settled yet: the mass averages in F = T·i·η/r, a constant efficiency"
         assert (f"{line} with weight 0.37" in out) is shown, out
         assert "overrun force: F = T·i/(η·r)" in out
+
+
+def test_check_names_a_settled_torque_offset_and_the_offset_that_corrects_it(
+    tmp_path, capsys
+) -> None:
+    """A sporty drive whose torque signals read 5 N·m high: check prints the offset the
+    replay found and, once it is settled (weight ≥ 0.99, ≥ 3σ from 0), the role's ``offset:``
+    that corrects it; replayed with that correction declared, the offset found is within 2σ
+    of 0. The same drive with an exact torque signal is not called settled."""
+    import re
+
+    import yaml
+
+    from canmass.sim.scenario import simulate as simulate_drive
+
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    kw = {"mass_kg": 2038.0, "profile": "high", "duration_s": 450.0, "seed": 1, "db": db}
+    for offset, name in ((5.0, "off.log"), (0.0, "exact.log")):
+        write_candump(tmp_path / name, simulate_drive(cfg, torque_offset_nm=offset, **kw).frames)
+
+    rc, out, _ = _check(capsys, str(tmp_path / "off.log"))
+    assert rc == 0
+    found = re.search(r"torque signal offset ([+-][0-9.]+) ± ([0-9.]+) N·m", out)
+    assert found and abs(float(found.group(1)) - 5.0) <= 2 * float(found.group(2)), out
+    hint = re.search(r"signals\.clutch_torque\.offset: ([+-][0-9.]+) \(in N·m\)", out)
+    assert hint and "reads" in out and "N·m high" in out, out
+    assert float(hint.group(1)) == pytest.approx(-float(found.group(1)), abs=0.06)
+
+    doc = yaml.safe_load((ROOT / "config" / "canmass.yaml").read_text())
+    doc["dbc"] = str(ROOT / "dbc" / "canmass.dbc")
+    doc["signals"]["clutch_torque"]["offset"] = float(hint.group(1))
+    fixed = write_config(tmp_path, doc)
+    rc, out, _ = _check(capsys, "--config", str(fixed), str(tmp_path / "off.log"))
+    again = re.search(r"torque signal offset ([+-][0-9.]+) ± ([0-9.]+) N·m", out)
+    assert rc == 0 and again and abs(float(again.group(1))) <= 2 * float(again.group(2)), out
+    assert "settled: the torque signal" not in out
+
+    rc, out, _ = _check(capsys, str(tmp_path / "exact.log"))
+    assert rc == 0 and "torque signal offset" in out and "settled: the torque signal" not in out

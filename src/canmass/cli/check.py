@@ -459,6 +459,14 @@ def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
     """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``), both
     fed from one read of it in ``feed_batches``' batches; None when the log has no overrun rows
     or either replay has no estimate."""
+    return replay_checks(cfg, db, path)[0]
+
+
+def replay_checks(
+    cfg: Any, db: Any, path: str
+) -> tuple[OverrunCheck | None, tuple[float, float, float] | None]:
+    """:func:`overrun_check` and, from the replay with the overrun rows, what the estimator
+    found of the torque signal's offset (``MassEstimator.torque_offset``; None: no column)."""
     from canmass.core.pipeline import FEED_BATCH, Pipeline
     from canmass.shell.logs import TolerantLog
 
@@ -473,15 +481,17 @@ def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
     a, b = (pipe.finish()[-1] for pipe in pipes)
     excluded = int(pipes[1].gate_stats["excluded_by"].get("overrun", 0))
     finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in (a, b))
-    if excluded == 0 or not finite:
-        return None
     est = pipes[0].estimator
+    offset = getattr(est, "torque_offset", None)
+    if excluded == 0 or not finite:
+        return None, offset
     model = getattr(est, "overrun_model", None)
     coef = float(getattr(est, "overrun_coefficient", 0.0))
     weight = float(getattr(est, "overrun_weight", 0.0))
-    return OverrunCheck(
+    over = OverrunCheck(
         a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded, model, coef, weight
     )
+    return over, offset
 
 
 #: The other convention's weight from which ``canmass check`` mentions it.
@@ -530,6 +540,32 @@ def _print_overrun(o: OverrunCheck, cfg: Any) -> None:
         print(
             "warning: the overrun rows disagree with the rest: their losses may not follow "
             f"the model (or the ECU's drag torque is off); consider {hint}"
+        )
+
+
+#: A fitted torque offset this many of its stds from 0, with this weight, is called settled.
+OFFSET_Z_SETTLED = 3.0
+OFFSET_WEIGHT_SETTLED = 0.99
+
+
+def _print_offset(found: tuple[float, float, float], cfg: Any) -> None:
+    """The torque signal's offset the replay found and, once settled, the ``offset:`` that
+    corrects it at the source (the estimator then starts from a right signal)."""
+    from canmass.cli.replay import torque_offset_note
+    from canmass.config import force_torque_role
+
+    note = torque_offset_note(found)
+    if not note:
+        return
+    print(note)
+    value, std, weight = found
+    if weight >= OFFSET_WEIGHT_SETTLED and abs(value) >= OFFSET_Z_SETTLED * std:
+        role = force_torque_role(cfg.force_model)
+        src = cfg.signals[role][0]
+        print(
+            f"  settled: the torque signal reads {abs(value):.1f} N·m "
+            f"{'high' if value > 0 else 'low'}; signals.{role}.offset: "
+            f"{src.offset - value:+.1f} (in N·m) corrects it at the source"
         )
 
 
@@ -672,9 +708,11 @@ def main(args: argparse.Namespace) -> int:
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2
-    over = overrun_check(cfg, loaded.db, args.log)
+    over, offset = replay_checks(cfg, loaded.db, args.log)
     if over is not None:
         _print_overrun(over, cfg)
+    if offset is not None:
+        _print_offset(offset, cfg)
     for e in log_errors:
         print(e, file=sys.stderr)
     return 2 if log_errors else 0

@@ -136,7 +136,7 @@ def main(args: argparse.Namespace) -> int:
         learnt = pipe.learnt_delay_note()
         if learnt:
             print(f"  {learnt}", file=sys.stderr)
-        offset = torque_offset_note(pipe.estimator)
+        offset = torque_offset_note(getattr(pipe.estimator, "torque_offset", None))
         if offset:
             print(f"  {offset}", file=sys.stderr)
         for ex in log.stats.examples[:3]:
@@ -177,10 +177,9 @@ def summary(path: str, stats: Any, pipe: Any, est: Any, wall_s: float) -> str:
     )
 
 
-def torque_offset_note(est: Any) -> str:
-    """The torque signal's offset the estimator found, with its std and the weight the mass
-    gives it (``estimator.torque_offset_prior_nm``); "" without one."""
-    found = getattr(est, "torque_offset", None)
+def torque_offset_note(found: tuple[float, float, float] | None) -> str:
+    """The torque signal's offset an estimator found (``MassEstimator.torque_offset``: value,
+    std, the weight the mass gives it); "" without one."""
     if found is None or not all(math.isfinite(v) for v in found):
         return ""
     value, std, weight = found
