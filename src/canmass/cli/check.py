@@ -8,7 +8,7 @@ the frames that fail to decode and the range of the SI values (a wrong unit or s
 the accelerometer against d(vehicle_speed)/dt, the yaw rate against the wheel speeds, and the
 timing of the force's torque and of the accelerometer (``lag_check``: a signal that arrives late
 biases the mass; ``delay_s`` aligns it), and whether the overrun rows agree with the rest
-(``overrun_check``: the log replayed with and without them).
+(``replay_checks``: the log replayed with and without them).
 """
 
 from __future__ import annotations
@@ -455,18 +455,14 @@ class OverrunCheck:
         return (self.with_kg - self.without_kg) / s if s > 0 else math.nan
 
 
-def overrun_check(cfg: Any, db: Any, path: str) -> OverrunCheck | None:
-    """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``), both
-    fed from one read of it in ``feed_batches``' batches; None when the log has no overrun rows
-    or either replay has no estimate."""
-    return replay_checks(cfg, db, path)[0]
-
-
 def replay_checks(
     cfg: Any, db: Any, path: str
 ) -> tuple[OverrunCheck | None, tuple[float, float, float] | None]:
-    """:func:`overrun_check` and, from the replay with the overrun rows, what the estimator
-    found of the torque signal's offset (``MassEstimator.torque_offset``; None: no column)."""
+    """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``), both
+    fed from one read of it in ``feed_batches``' batches. Returns the comparison (None when
+    the log has no overrun rows or either replay has no estimate) and what the replay with the
+    overrun rows found of the torque signal's offset (``MassEstimator.torque_offset``; None:
+    no column)."""
     from canmass.core.pipeline import FEED_BATCH, Pipeline
     from canmass.shell.logs import TolerantLog
 

@@ -594,7 +594,6 @@ class MassEstimator:
         #: coefficient, the torque signal's offset (N·m; see :meth:`_with_prior`); None: none
         self.torque_column = torque_column
         self.torque_prior_nm = float(torque_prior_nm)
-        self._torque_weight = 0.5  #: of the offset's model, after the latest refresh
         extra = tuple(sorted(j for j in (overrun_column, torque_column) if j is not None))
         self.exact_columns: tuple[int, ...] = (*EXACT_COLUMNS, *extra)
         self._wind_cols = [
@@ -827,22 +826,29 @@ class MassEstimator:
             if sol is None:
                 return None
             x, _, _, keep = sol
-            env, env_cov = self._env, self._env_cov
-            if self.torque_column is None and (env is None or env_cov is None):
+            if self.torque_column is None and (self._env is None or self._env_cov is None):
                 return x
             cov = self._model_cov(wind, overrun, torque)
-            fitted = range(self.n_inputs) if keep is None else keep
-            h = [] if env is None or env_cov is None else [j for j in sorted(env) if j in fitted]
-            if h and cov is not None and env_cov is not None and env is not None:
-                try:
-                    gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
-                    xf = x + gain @ (np.array([env[j] for j in h]) - x[h])
-                    x = xf if np.all(np.isfinite(xf)) else x
-                except np.linalg.LinAlgError:
-                    pass
-            return self._prior_x(x, cov, keep)
+            return self._prior_x(self._env_x(x, cov, keep), cov, keep)
 
         return self._memo(("x", wind, overrun, torque), fuse)
+
+    def _env_x(self, x: np.ndarray, cov: np.ndarray | None, keep: list[int] | None) -> np.ndarray:
+        """``x`` updated with what was known before a load change (:meth:`_model_x`; ``cov``
+        the fit's); ``x`` itself without such knowledge or a usable covariance."""
+        env, env_cov = self._env, self._env_cov
+        if env is None or env_cov is None or cov is None:
+            return x
+        fitted = range(self.n_inputs) if keep is None else keep
+        h = [j for j in sorted(env) if j in fitted]
+        if not h:
+            return x
+        try:
+            gain = np.linalg.solve(cov[np.ix_(h, h)] + env_cov[np.ix_(h, h)], cov[h, :]).T
+        except np.linalg.LinAlgError:
+            return x
+        xf = x + gain @ (np.array([env[j] for j in h]) - x[h])
+        return xf if np.all(np.isfinite(xf)) else x
 
     def _environment(self) -> tuple[dict[int, float], np.ndarray] | None:
         """What a load change leaves alone, from the solution in use (:meth:`_model_x`, so a
@@ -976,29 +982,39 @@ class MassEstimator:
         if j is None:
             return m, var
         wind, overrun = self._wind_used, self._overrun
-        sol = self._model(wind, overrun)
         x0 = self._model_x(wind, overrun, torque=False)
         var0 = self._model_var(wind, overrun, torque=False)
-        if sol is None or x0 is None or not math.isfinite(var0):
+        if self._model(wind, overrun) is None or x0 is None or not math.isfinite(var0):
             return m, var
-        var_t = _honest(sol[1], self._sandwich(wind, overrun), j)
-        w = offset_weight(float(sol[0][j]), var_t, self.torque_prior_nm**2)
-        self._torque_weight = w
-        return _mixture(float(x0[MASS_INDEX]), var0, m, var, w)
+        return _mixture(float(x0[MASS_INDEX]), var0, m, var, self._offset_weight())
+
+    def _offset_weight(self) -> float:
+        """:func:`offset_weight` of the model in use: its fitted offset and that fit's own
+        honest variance, without the prior (0.5 without a torque column or a solution)."""
+
+        def weight() -> float:
+            j = self.torque_column
+            sol = self._model(self._wind_used, self._overrun)
+            if j is None or sol is None:
+                return 0.5
+            var_t = _honest(sol[1], self._sandwich(self._wind_used, self._overrun), j)
+            return offset_weight(float(sol[0][j]), var_t, self.torque_prior_nm**2)
+
+        return self._memo(("offset weight", self._wind_used, self._overrun), weight)
 
     @property
     def torque_offset(self) -> tuple[float, float, float] | None:
         """The torque signal's offset (N·m) fitted with its prior, its std, and the weight the
-        reported mass gives a signal with an offset (:meth:`_average_torque`); None: no column
+        reported mass gives a signal with an offset (:meth:`_offset_weight`); None: no column
         or no solution."""
         j = self.torque_column
         if j is None:
             return None
         x = self._model_x(self._wind_used, self._overrun)
-        var = self._model_var(self._wind_used, self._overrun, index=j)
         if x is None:
             return None
-        return float(x[j]), math.sqrt(var), self._torque_weight
+        var = self._model_var(self._wind_used, self._overrun, index=j)
+        return float(x[j]), math.sqrt(var), self._offset_weight()
 
     def _other_convention(self) -> tuple[str, float] | None:
         """The overrun convention not in use and its weight, or None (no choice made yet, or a

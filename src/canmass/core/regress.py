@@ -357,12 +357,13 @@ class Regressor:
         # the force without losses once; the losses by the power flow on top (every force
         # model is that force times the efficiency)
         unit = self.tractive_force(roles, v, gear_idx, eta=1.0)
-        force = unit * drivetrain_efficiency(flow, self.eta, self.constant_eta)
+        eff = drivetrain_efficiency(flow, self.eta, self.constant_eta)
+        force = unit * eff
         if self.xo_ch is not None:
             out[:, self.xo_ch] = overrun_force(unit, flow)
         if self.xt_ch is not None:
             per_nm = self.tractive_force({**roles, self.flow_role: np.ones(n)}, v, gear_idx, 1.0)
-            out[:, self.xt_ch] = per_nm * drivetrain_efficiency(flow, self.eta, self.constant_eta)
+            out[:, self.xt_ch] = per_nm * eff
         if self.exclude_overrun:
             ev |= (flow < 0.0) * np.uint16(EV_OVERRUN)
         if self.model == "engine_power":
