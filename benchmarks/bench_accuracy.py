@@ -55,6 +55,7 @@ class Task:
     disturbances: tuple[str, ...] | None = None  #: overrides the variant's disturbances
     overrun_model: str | None = None  #: the estimator's ``overrun_model`` (None: the config's)
     torque_offset: float = 0.0  #: error of the simulated ECU torque signals, N m
+    noise_correlation: float = 0.0  #: correlation time of the simulated sensor noise, s
 
 
 @dataclass
@@ -96,6 +97,7 @@ def _simulate(task: Task):
         load_changes=lc,
         db=db,
         torque_offset_nm=task.torque_offset,
+        noise_correlation_s=task.noise_correlation,
         **{
             **VARIANTS[task.variant],
             **({"disturbances": task.disturbances} if task.disturbances is not None else {}),
@@ -574,6 +576,13 @@ def main(argv: list[str] | None = None) -> int:
         help="sensitivity: the simulated ECU torque signals err by NM while a gear is engaged (0)",
     )
     ap.add_argument(
+        "--noise-correlation",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="sensitivity: the simulated sensor noise has this correlation time (0: white)",
+    )
+    ap.add_argument(
         "--profile",
         action="append",
         choices=("low", "high", "urban", "highway"),
@@ -615,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
         disturbances=dist,
         overrun_model=om,
         torque_offset=args.torque_offset,
+        noise_correlation=args.noise_correlation,
     )
     lc_tasks = (
         []
@@ -632,6 +642,7 @@ def main(argv: list[str] | None = None) -> int:
                 disturbances=dist,
                 overrun_model=om,
                 torque_offset=args.torque_offset,
+                noise_correlation=args.noise_correlation,
             )
             for p in (args.profile or PROFILES)
             for m in MASSES
@@ -655,6 +666,7 @@ def main(argv: list[str] | None = None) -> int:
         + (f" disturbances {','.join(dist) or 'none'}" if dist is not None else "")
         + (f" overrun_model {om}" if om is not None else "")
         + (f" torque offset {args.torque_offset:+g} N m" if args.torque_offset else "")
+        + (f" noise correlation {args.noise_correlation:g} s" if args.noise_correlation else "")
         + f", wall {wall:.0f} s"
     )
     sim_s = sum(r.sim_s for r in results if r.method in ("tls",)) / max(1, len(tasks) + len(lc))

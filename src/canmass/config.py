@@ -217,6 +217,10 @@ class EstimatorSettings:
     #: learn how late the force's message is against the accelerometer and align it once the
     #: evidence is strong (``canmass.core.timing``), on top of any declared ``delay_s``
     learn_delay: bool = True
+    #: measure the accelerometer's noise in the filter's band from the rows (a lagged
+    #: instrument, ``canmass.core.inband``) and use it for the TLS scaling where it differs
+    #: significantly from the sample-to-sample noise carried into the band as white noise
+    inband_noise: bool = True
     #: the drivetrain's efficiency on overrun (OVERRUN_MODEL_CHOICES): ``learn`` tells from the
     #: data whether it is 1/η (the losses follow the power flow), η (a constant efficiency) or
     #: neither (fitted; ``canmass.core.estimator``, overrun models); ``power_flow`` and
@@ -617,6 +621,7 @@ def parse_config(data: Any, path: Path) -> Config:
         load_change=r.flag(e_m, "load_change", "estimator", ed.load_change),
         wind_model=r.flag(e_m, "wind_model", "estimator", ed.wind_model),
         learn_delay=r.flag(e_m, "learn_delay", "estimator", ed.learn_delay),
+        inband_noise=r.flag(e_m, "inband_noise", "estimator", ed.inband_noise),
         overrun_model=r.choice(
             e_m, "overrun_model", "estimator", OVERRUN_MODEL_CHOICES, ed.overrun_model
         ),

@@ -47,6 +47,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="NM",
         help="error of the ECU's torque signals while a gear is engaged (0: exact)",
     )
+    p.add_argument(
+        "--noise-correlation",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="correlation time of the sensor noise (0: white; e.g. 0.1 for an ECU that "
+        "low-passes its signals)",
+    )
     p.set_defaults(func=run)
 
 
@@ -80,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--noise: must be >= 0, got {args.noise:g}")
     if not math.isfinite(args.torque_offset):
         return fail(f"--torque-offset: must be a number of N m, got {args.torque_offset:g}")
+    if not (math.isfinite(args.noise_correlation) and args.noise_correlation >= 0):
+        return fail(f"--noise-correlation: must be >= 0 s, got {args.noise_correlation:g}")
     try:
         cfg = load_config(args.config)
     except ConfigError as e:
@@ -114,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             noise_scale=args.noise,
             torque_offset_nm=args.torque_offset,
+            noise_correlation_s=args.noise_correlation,
             load_changes=changes,
             db=db,
         )

@@ -31,8 +31,10 @@ from canmass.core import timing
 from canmass.core.align import AlignState, add_group_samples, align
 from canmass.core.decode import DecodePlan, MessagePlan, bind, decode_block
 from canmass.core.gate import Gate, GateState
+from canmass.core.inband import InbandNoise, replacement_std
 from canmass.core.noise import MEASURED_NOISE_ROLES, NoiseMeter, column_noise_std, cycle_hold
 from canmass.core.regress import (
+    A_CAN_COLUMN,
     CH,
     EV_BRAKE,
     EV_GEAR_INVALID,
@@ -268,6 +270,13 @@ class Pipeline:
                     if sl.plan.cycle_time_s:
                         self.hold_dbc[role] = cycle_hold(sl.plan.cycle_time_s, self.rate)
         self.noise_std = column_noise_std(cfg, self._gains, hold=self.hold_dbc)
+        #: the accelerometer's in-band noise from the rows (None: ``inband_noise`` off)
+        self.inband: InbandNoise | None = None
+        if cfg.estimator.inband_noise and cfg.noise("acceleration") > 0:
+            lag = 1.0 / cfg.filter.cutoff_hz
+            self.inband = InbandNoise(len(self.noise_std) - 1, lag, self.rate, A_CAN_COLUMN)
+        #: the in-band std used in place of the meter's, and the meter's (None: not replaced)
+        self.inband_used: tuple[float, float] | None = None
         self._regress = Regressor(cfg)
         self._rstate = RegressState()
         self._fstate = lowpass.FilterState(self.sos, 9)
@@ -497,7 +506,14 @@ class Pipeline:
         raw = {role: s for role, s in self.measured_raw_noise().items() if s is not None}
         if not raw:
             return None
-        return column_noise_std(self.cfg, self._gains, raw, self.hold())
+        out = column_noise_std(self.cfg, self._gains, raw, self.hold())
+        if self.inband is not None:
+            col = A_CAN_COLUMN
+            found = replacement_std(out[col], self.inband.estimate(t))
+            self.inband_used = None if found is None else (found, out[col])
+            if found is not None:
+                out[col] = found
+        return out
 
     def measured_raw_noise(self) -> dict[str, float | None]:
         """The raw noise std measured so far per measured role (None: not enough samples)."""
@@ -589,6 +605,8 @@ class Pipeline:
             self._note_stop(ts, parked=parked)
         self._rstate.reset()
         self._fstate.reset()
+        if self.inband is not None:
+            self.inband.break_chain()
         if self._timing is not None:
             self._timing.restart()
         self._ring.clear()
@@ -604,6 +622,8 @@ class Pipeline:
             return
         self._advance(math.floor(self._last_ts * self.rate + 1e-9) + 1)
         t, A, B = self._gate.flush(self._gstate)
+        if self.inband is not None:
+            self.inband.add_rows(t, A, B)
         self._update(t, A, B)
 
     def _stale_at(self, t: float) -> bool:
@@ -724,7 +744,11 @@ class Pipeline:
         if self._note_stop is not None:
             for ts in self._gate.standstills(self._gstate, t, filtered):
                 self._note_stop(ts)
+        if self.inband is not None:
+            self.inband.push(t, filtered[:, CH["acc"]])
         tr, A, B = self._gate.run(self._gstate, k, t, filtered, ev)
+        if self.inband is not None:
+            self.inband.add_rows(tr, A, B)
         self._update(tr, A, B)
 
     def _learn_timing(self, t: np.ndarray, v: np.ndarray, ch: np.ndarray, ev: np.ndarray) -> None:

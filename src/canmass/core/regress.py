@@ -37,6 +37,8 @@ CHANNELS = ("acc", "dvdt", "drag", "B", "v", "fl", "fr", "rl", "rr", "wx", "wy")
 CH = {name: i for i, name in enumerate(CHANNELS)}
 #: Columns of A of the paper's model (eq. 13); extra channels follow (:func:`extra_channels`).
 N_MODEL_COLUMNS = 3
+#: The column of A that holds a_CAN (the mass's regressor; :func:`regression_inputs`).
+A_CAN_COLUMN = 1
 
 #: Below this speed (raw, m/s) the car stands: the yaw rate's offset is learnt, no heading change.
 YAW_STILL_MPS = 0.3

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import cantools.database
 import numpy as np
+from scipy import signal
 
 from canmass import units
 from canmass.config import Config
@@ -286,6 +287,19 @@ def frame_times(
     return t[keep], latency
 
 
+def correlated_noise(white: np.ndarray, period_s: float, tau_s: float) -> np.ndarray:
+    """First-order Gauss-Markov noise with the std of ``white`` (white noise, one value per
+    sample ``period_s`` apart) and correlation time ``tau_s``: x_k = φ·x_{k−1} + √(1−φ²)·w_k,
+    φ = exp(−period/τ), started in its stationary state. ``tau_s`` 0: ``white`` itself."""
+    if tau_s <= 0 or len(white) == 0:
+        return white
+    phi = math.exp(-period_s / tau_s)
+    gain = math.sqrt(1.0 - phi * phi)
+    # x_0 = w_0: stationary from the first sample
+    x, _ = signal.lfilter([gain], [1.0, -phi], white, zi=[(1.0 - gain) * white[0]])
+    return x
+
+
 def encode_drive(
     cfg: Config,
     db: cantools.database.Database,
@@ -297,6 +311,7 @@ def encode_drive(
     loss: float = LOSS_PROBABILITY,
     channel: str = "can0",
     torque_offset_nm: float = 0.0,
+    noise_correlation_s: float = 0.0,
 ) -> tuple[Frames, dict[str, float]]:
     """Sample and encode ``drive`` into CAN frames; returns them and each message's period.
 
@@ -304,6 +319,13 @@ def encode_drive(
     are off), added to every torque role while a gear is engaged; 0 (the default) is a perfect
     torque signal. Off by default because the paper's model, and so the estimator, assume the
     torque is right; a sensitivity study turns it on (``bench_accuracy --torque-offset``).
+
+    ``noise_correlation_s``: the sensor noise's correlation time (0, the default: white). Above
+    0 each signal's noise is a first-order Gauss-Markov sequence over its message's samples,
+    correlation exp(−period/τ) from one sample to the next, with the same std as the white
+    noise (:func:`correlated_noise`): an ECU that low-passes its signals before sending them,
+    or body motion in the accelerometer. The noise then has more power at low frequencies,
+    where the estimator's band is, than its sample-to-sample differences show.
     """
     duration = float(len(drive.t)) * DT
     by_name = {m.name: m for m in db.messages}
@@ -349,7 +371,8 @@ def encode_drive(
                 si = si + np.where(drive.gear[j] != 0, torque_offset_nm, 0.0)
             std = cfg.noise(role) * noise_scale
             if std > 0 and role not in UNITLESS_ROLES:
-                noisy = si + _rng(seed, msg.frame_id, 10 + i_src).normal(0.0, std, size=n)
+                white = _rng(seed, msg.frame_id, 10 + i_src).normal(0.0, std, size=n)
+                noisy = si + correlated_noise(white, period, noise_correlation_s)
                 # speed sensors read exactly zero at standstill
                 si = np.where(si == 0.0, 0.0, noisy) if role in _SPEED_ROLES else noisy
             gain, bias = si_to_dbc(src.unit, sig, role, src.scale, src.offset)  # type: ignore[attr-defined]

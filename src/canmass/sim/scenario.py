@@ -106,12 +106,14 @@ def simulate(
     t0: float = T0,
     efficiency_by_power_flow: bool = True,
     torque_offset_nm: float = 0.0,
+    noise_correlation_s: float = 0.0,
 ) -> SimResult:
     """Simulate a drive of the config's vehicle and encode it with the config's DBC.
 
     ``load_changes`` are (time s, new total mass kg); ``disturbances`` True (all), False (none)
     or names from ``canmass.sim.physics.DISTURBANCES``; ``torque_offset_nm`` an error of the
-    ECU's torque signal (:func:`canmass.sim.canlog.encode_drive`). Deterministic for the same
+    ECU's torque signal, ``noise_correlation_s`` the sensor noise's correlation time (0: white;
+    both :func:`canmass.sim.canlog.encode_drive`). Deterministic for the same
     arguments.
     """
     cfg = cfg if cfg is not None else load_config()
@@ -130,7 +132,14 @@ def simulate(
     )
     drive = simulate_drive(cfg, spec)
     frames, periods = encode_drive(
-        cfg, db, drive, seed=seed, noise_scale=noise_scale, t0=t0, torque_offset_nm=torque_offset_nm
+        cfg,
+        db,
+        drive,
+        seed=seed,
+        noise_scale=noise_scale,
+        t0=t0,
+        torque_offset_nm=torque_offset_nm,
+        noise_correlation_s=noise_correlation_s,
     )
     warnings = shared_signal_warnings(cfg)
     segments = []
@@ -152,6 +161,7 @@ def simulate(
         "seed": int(seed),
         "noise_scale": float(noise_scale),
         "torque_offset_nm": float(torque_offset_nm),
+        "noise_correlation_s": float(noise_correlation_s),
         "duration_s": float(duration_s),
         "t0": t0,
         "disturbances": sorted(disturbance_set(disturbances)),

@@ -1,0 +1,153 @@
+"""The accelerometer's in-band noise from a lagged instrument (``canmass.core.inband``), and the
+simulator's correlated sensor noise it answers."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from canmass.config import load_config
+from canmass.core.inband import (
+    BLOCK_S,
+    InbandNoise,
+    implied_variance,
+    replacement_std,
+)
+from canmass.core.pipeline import Pipeline, feed_batches
+from canmass.dbc import load_dbc
+from canmass.sim import simulate
+from canmass.sim.canlog import correlated_noise
+
+RATE = 10.0  # rows per second
+LAG = 1.0
+
+
+def _rows(n: int, noise_std: float, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of B = m·α + m·f_r·g + c·drag + e with the regressor α (slow, correlated over
+    seconds) read with white noise of ``noise_std``; the true α and the noisy one."""
+    rng = np.random.default_rng(seed)
+    sos = signal.butter(2, 0.2, fs=RATE, output="sos")
+    alpha = signal.sosfilt(sos, rng.normal(0.0, 1.0, n + 200))[200:] * 2.0
+    drag = 300.0 + 100.0 * np.sin(np.arange(n) / 300.0)
+    a_noisy = alpha + rng.normal(0.0, noise_std, n)
+    g = np.full(n, 9.8)
+    b = 2000.0 * alpha + 2000.0 * 0.012 * g + 0.3 * drag + rng.normal(0.0, 60.0, n)
+    a = np.column_stack([g, a_noisy, drag])
+    return a, b, alpha
+
+
+@pytest.mark.parametrize("noise_std", [0.0, 0.05, 0.15])
+def test_implied_variance_recovers_the_regressors_noise(noise_std: float) -> None:
+    """With the instrument the regressor one lag earlier (its noise independent of the row's),
+    the variance that reconciles least squares with it is the regressor's noise variance."""
+    n = 40_000
+    a, b, _ = _rows(n, noise_std, seed=3)
+    k = int(LAG * RATE)
+    a, b, z_src = a[k:], b[k:], a[:-k, 1]
+    z = a.copy()
+    z[:, 1] = z_src
+    var = implied_variance(a.T @ a, a.T @ b, z.T @ a, z.T @ b, len(b))
+    assert var is not None
+    assert math.sqrt(max(var, 0.0)) == pytest.approx(noise_std, abs=0.01)
+
+
+def test_the_estimate_does_not_depend_on_how_the_rows_arrive() -> None:
+    """Blocks are cut on data time and an estimate at t uses the blocks that ended by t: the
+    same rows fed in other pieces give the same numbers; before MIN_BLOCKS blocks, none."""
+    n = 6000  # 600 s of rows
+    a, b, _ = _rows(n, 0.1, seed=5)
+    t = 1000.0 + np.arange(n) / RATE
+    ticks_t = 1000.0 + np.arange(n * 10) / 100.0
+    ticks_a = np.repeat(a[:, 1], 10)  # the "filtered" a_CAN at 100 Hz
+    results = []
+    for step in (37, 500, 6000):
+        inb = InbandNoise(3, LAG, 100.0)
+        assert inb.estimate(t[-1]) is None
+        for i in range(0, n, step):
+            j = min(n, i + step)
+            inb.push(ticks_t[i * 10 : j * 10], ticks_a[i * 10 : j * 10])
+            inb.add_rows(t[i:j], a[i:j], b[i:j])
+        results.append([inb.estimate(float(x)) for x in (1100.0, 1300.0, 1600.0)])
+    assert results[0][0] is None  # 100 s: fewer than MIN_BLOCKS blocks
+    assert results[0][1] is not None
+    assert results[0] == results[1] == results[2]
+    var, se, rows = results[0][2]
+    assert rows == pytest.approx(600.0 / BLOCK_S * BLOCK_S * RATE - LAG * RATE, abs=BLOCK_S * RATE)
+    assert math.sqrt(var) == pytest.approx(0.1, abs=0.02)
+    assert se > 0
+
+
+def test_replacement_only_beyond_two_standard_errors() -> None:
+    assert replacement_std(0.02, None) is None
+    assert replacement_std(0.02, (0.02**2 + 1e-5, 1e-5, 5000)) is None  # within 2 se
+    assert replacement_std(0.02, (0.09**2, 1e-4, 5000)) == pytest.approx(0.09)
+    assert replacement_std(0.02, (-1e-3, 1e-5, 5000)) == pytest.approx(0.002)  # the floor
+
+
+def test_correlated_noise_keeps_the_std_and_has_the_correlation_time() -> None:
+    white = np.random.default_rng(1).normal(0.0, 0.2, 400_000)
+    x = correlated_noise(white, 0.02, 0.1)
+    assert np.std(x) == pytest.approx(0.2, rel=0.02)
+    r1 = np.corrcoef(x[1:], x[:-1])[0, 1]
+    assert r1 == pytest.approx(math.exp(-0.2), abs=0.01)
+    assert correlated_noise(white, 0.02, 0.0) is white
+
+
+def _replay(cfg, db, frames):  # type: ignore[no-untyped-def]
+    pipe = Pipeline(cfg, db)
+    out = list(feed_batches(pipe, list(frames))) + pipe.finish()
+    return pipe, out[-1]
+
+
+def test_correlated_accelerometer_noise_is_measured_and_the_mass_stays_honest() -> None:
+    """Accelerometer noise with a 0.1 s correlation time (3× the default std, a low-dynamics
+    drive): its second differences show a sixteenth of its in-band std, and with that std TLS
+    reads the mass 18 % low, 3.4σ. Measured in the band, the estimate is within 1.5 % and its
+    ±2σ holds the truth."""
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    mass = 2038.0
+    res = simulate(
+        cfg,
+        db=db,
+        mass_kg=mass,
+        profile="low",
+        duration_s=400.0,
+        seed=1,
+        noise_scale=3.0,
+        noise_correlation_s=0.1,
+    )
+    pipe, est = _replay(cfg, db, res.frames)
+    assert pipe.inband_used is not None
+    used, meter = pipe.inband_used
+    assert used > 8.0 * meter
+    err = est.mass_kg - mass
+    assert abs(err) < 0.015 * mass
+    assert abs(err) < 2.0 * est.mass_std_kg
+    off = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, inband_noise=False))
+    pipe_off, est_off = _replay(off, db, res.frames)
+    assert pipe_off.inband is None
+    assert est_off.mass_kg < 0.9 * mass  # what the meter's white extrapolation gives
+
+
+def test_on_white_noise_the_band_agrees_with_the_meter() -> None:
+    """The simulator's default noise is white, so the in-band variance the rows give is the
+    meter's within 3 of its standard errors (600 s drives); on a low-dynamics drive, whose
+    grades make the instrument strong, the std is the meter's within 25 %."""
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    for profile, seed in (("low", 2), ("high", 3)):
+        res = simulate(cfg, db=db, mass_kg=2340.0, profile=profile, duration_s=600.0, seed=seed)
+        pipe, _ = _replay(cfg, db, res.frames)
+        t_end = float(res.truth["t0"]) + 600.0
+        found = pipe.inband.estimate(t_end)
+        assert found is not None
+        var, se, _ = found
+        meter = pipe.inband_used[1] if pipe.inband_used else pipe.measured_noise_std(t_end)[1]
+        assert abs(var - meter**2) <= 3.0 * se, (profile, var, se, meter)
+        if profile == "low":
+            assert math.sqrt(max(var, 0.0)) == pytest.approx(meter, rel=0.25)
