@@ -54,6 +54,7 @@ class Task:
     variant: str = "physics"
     disturbances: tuple[str, ...] | None = None  #: overrides the variant's disturbances
     overrun_model: str | None = None  #: the estimator's ``overrun_model`` (None: the config's)
+    inband_noise: bool = True  #: the estimator's ``inband_noise``
     torque_offset: float = 0.0  #: error of the simulated ECU torque signals, N m
     noise_correlation: float = 0.0  #: correlation time of the simulated sensor noise, s
 
@@ -123,6 +124,8 @@ def _run(task: Task) -> list[RunResult]:
     cfg, db, sim, sim_s = _simulate(task)
     if task.overrun_model is not None:
         cfg = replace(cfg, estimator=replace(cfg.estimator, overrun_model=task.overrun_model))
+    if not task.inband_noise:
+        cfg = replace(cfg, estimator=replace(cfg.estimator, inband_noise=False))
     frames = list(sim.frames)
     base = float(sim.truth["t0"])
     out = []
@@ -567,6 +570,11 @@ def main(argv: list[str] | None = None) -> int:
         choices=OVERRUN_MODEL_CHOICES,
         help="the estimator's estimator.overrun_model (default: the config's, learn)",
     )
+    ap.add_argument(
+        "--no-inband-noise",
+        action="store_true",
+        help="estimator.inband_noise: false (the accelerometer's in-band noise not measured)",
+    )
     ap.add_argument("--noise", type=float, action="append", help="noise scales (1 and 3)")
     ap.add_argument(
         "--torque-offset",
@@ -623,6 +631,7 @@ def main(argv: list[str] | None = None) -> int:
         variant=args.variant,
         disturbances=dist,
         overrun_model=om,
+        inband_noise=not args.no_inband_noise,
         torque_offset=args.torque_offset,
         noise_correlation=args.noise_correlation,
     )
@@ -641,6 +650,7 @@ def main(argv: list[str] | None = None) -> int:
                 variant=args.variant,
                 disturbances=dist,
                 overrun_model=om,
+                inband_noise=not args.no_inband_noise,
                 torque_offset=args.torque_offset,
                 noise_correlation=args.noise_correlation,
             )
@@ -665,6 +675,7 @@ def main(argv: list[str] | None = None) -> int:
         f"simulator variant {args.variant}"
         + (f" disturbances {','.join(dist) or 'none'}" if dist is not None else "")
         + (f" overrun_model {om}" if om is not None else "")
+        + (" inband_noise off" if args.no_inband_noise else "")
         + (f" torque offset {args.torque_offset:+g} N m" if args.torque_offset else "")
         + (f" noise correlation {args.noise_correlation:g} s" if args.noise_correlation else "")
         + f", wall {wall:.0f} s"

@@ -151,3 +151,21 @@ def test_on_white_noise_the_band_agrees_with_the_meter() -> None:
         assert abs(var - meter**2) <= 3.0 * se, (profile, var, se, meter)
         if profile == "low":
             assert math.sqrt(max(var, 0.0)) == pytest.approx(meter, rel=0.25)
+
+
+def test_simulate_replay_and_check_say_what_the_band_holds(tmp_path, capsys) -> None:
+    """``canmass simulate --noise-correlation`` writes the drive; ``replay`` and ``check`` print
+    the in-band std next to the meter's and say it is used."""
+    from canmass.cli import main
+
+    log = tmp_path / "c.log"
+    args = ["simulate", "--mass", "2038", "--noise", "3", "--duration", "400"]
+    assert main([*args, "--noise-correlation", "0.1", "--out", str(log)]) == 0
+    assert main(["replay", str(log), "--jsonl", str(tmp_path / "o.jsonl")]) == 0
+    err = capsys.readouterr().err
+    line = next(x for x in err.splitlines() if "noise in the filter's band" in x)
+    assert "used for the TLS scaling" in line
+    assert main(["check", str(log)]) == 0
+    assert "used for the TLS scaling" in capsys.readouterr().out
+    assert main([*args, "--noise-correlation", "-1", "--out", str(log)]) == 2
+    assert "--noise-correlation: must be >= 0 s" in capsys.readouterr().err

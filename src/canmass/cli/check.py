@@ -457,12 +457,12 @@ class OverrunCheck:
 
 def replay_checks(
     cfg: Any, db: Any, path: str
-) -> tuple[OverrunCheck | None, tuple[float, float, float] | None]:
+) -> tuple[OverrunCheck | None, tuple[float, float, float] | None, str | None]:
     """Replay the log with the overrun rows used and left out (``gate.exclude_overrun``), both
     fed from one read of it in ``feed_batches``' batches. Returns the comparison (None when
     the log has no overrun rows or either replay has no estimate) and what the replay with the
     overrun rows found of the torque signal's offset (``MassEstimator.torque_offset``; None:
-    no column)."""
+    no column), and its line on the accelerometer's in-band noise (``Pipeline.inband_note``)."""
     from canmass.core.pipeline import FEED_BATCH, Pipeline
     from canmass.shell.logs import TolerantLog
 
@@ -479,15 +479,16 @@ def replay_checks(
     finite = all(math.isfinite(e.mass_kg) and math.isfinite(e.mass_std_kg) for e in (a, b))
     est = pipes[0].estimator
     offset = getattr(est, "torque_offset", None)
+    inband = pipes[0].inband_note()
     if excluded == 0 or not finite:
-        return None, offset
+        return None, offset, inband
     model = getattr(est, "overrun_model", None)
     coef = float(getattr(est, "overrun_coefficient", 0.0))
     weight = float(getattr(est, "overrun_weight", 0.0))
     over = OverrunCheck(
         a.mass_kg, a.mass_std_kg, b.mass_kg, b.mass_std_kg, excluded, model, coef, weight
     )
-    return over, offset
+    return over, offset, inband
 
 
 #: The other convention's weight from which ``canmass check`` mentions it.
@@ -704,7 +705,9 @@ def main(args: argparse.Namespace) -> int:
     if sum(st.frames for st in stats.values()) == 0:
         print(f"{args.log}: no frame of any configured message", file=sys.stderr)
         return 2
-    over, offset = replay_checks(cfg, loaded.db, args.log)
+    over, offset, inband = replay_checks(cfg, loaded.db, args.log)
+    if inband is not None:
+        print(inband)
     if over is not None:
         _print_overrun(over, cfg)
     if offset is not None:

@@ -133,6 +133,9 @@ def main(args: argparse.Namespace) -> int:
         noise = noise_summary(pipe)
         if noise:
             print(noise, file=sys.stderr)
+        inband = getattr(pipe, "inband_note", lambda: None)()
+        if inband:
+            print(f"  {inband}", file=sys.stderr)
         learnt = pipe.learnt_delay_note()
         if learnt:
             print(f"  {learnt}", file=sys.stderr)

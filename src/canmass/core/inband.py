@@ -38,7 +38,7 @@ BLOCK_S = 30.0
 WINDOW_BLOCKS = 40
 #: An estimate needs this many blocks and rows.
 MIN_BLOCKS = 6
-MIN_ROWS = 1000
+MIN_ROWS = 300
 #: The in-band std replaces the meter's when they differ by this many standard errors.
 Z_USE = 2.0
 #: A replacement std is at least this share of the meter's (a variance fitted at or below 0).

@@ -515,6 +515,28 @@ class Pipeline:
                 out[col] = found
         return out
 
+    def inband_note(self) -> str | None:
+        """One line on the accelerometer's in-band noise for a person (replay's summary,
+        ``canmass check``), or None before the rows measure it."""
+        if self.inband is None or self.last_data_ts is None:
+            return None
+        found = self.inband.estimate(self.last_data_ts)
+        white = self.measured_noise_std(self.last_data_ts)
+        if found is None or white is None:
+            return None
+        var, se, rows = found
+        meter = self.inband_used[1] if self.inband_used else white[A_CAN_COLUMN]
+        std = math.sqrt(max(var, 0.0))
+        se_std = se / (2.0 * max(std, meter))  # d(σ) = d(σ²)/(2σ)
+        head = (
+            f"accelerometer noise in the filter's band {std:.4f} ± {se_std:.4f} m/s² "
+            f"(lagged instrument, {rows} rows) against {meter:.4f} from its sample-to-sample "
+            "noise as white noise"
+        )
+        if self.inband_used:
+            return head + f": {self.inband_used[0] / meter:.1f}× that, used for the TLS scaling"
+        return head + ": consistent, the meter's is used"
+
     def measured_raw_noise(self) -> dict[str, float | None]:
         """The raw noise std measured so far per measured role (None: not enough samples)."""
         return {role: self.noise.std(jm) for jm, role in enumerate(self._noise_roles)}
