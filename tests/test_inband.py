@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from canmass.config import load_config
+from canmass.config import ConfigError, load_config
 from canmass.core.inband import (
     BLOCK_S,
     InbandNoise,
@@ -21,6 +21,7 @@ from canmass.core.pipeline import Pipeline, feed_batches
 from canmass.dbc import load_dbc
 from canmass.sim import simulate
 from canmass.sim.canlog import correlated_noise
+from chain_synth import default_doc, write_config
 
 RATE = 10.0  # rows per second
 LAG = 1.0
@@ -169,3 +170,52 @@ def test_simulate_replay_and_check_say_what_the_band_holds(tmp_path, capsys) -> 
     assert "used for the TLS scaling" in capsys.readouterr().out
     assert main([*args, "--noise-correlation", "-1", "--out", str(log)]) == 2
     assert "--noise-correlation: must be >= 0 s" in capsys.readouterr().err
+
+
+def test_the_switch_is_a_yaml_flag(tmp_path) -> None:
+    doc = default_doc()
+    doc.setdefault("estimator", {})["inband_noise"] = False
+    cfg = load_config(write_config(tmp_path, doc))
+    assert Pipeline(cfg, load_dbc(cfg.dbc).db).inband is None
+    doc["estimator"]["inband_noise"] = "sometimes"
+    with pytest.raises(ConfigError) as exc:
+        load_config(write_config(tmp_path, doc))
+    assert any("estimator.inband_noise" in str(p) for p in exc.value.problems)
+
+
+def test_a_restart_keeps_the_in_band_std_until_the_rows_measure_it() -> None:
+    """The state carries the in-band std that replaced the meter's: after a restart the
+    estimator scales with it from its first batch, not with the meter's white value for the
+    3 minutes the rows need; a state without it (older, or none replaced) restores as before."""
+    cfg = load_config(None)
+    db = load_dbc(cfg.dbc).db
+    res = simulate(
+        cfg,
+        db=db,
+        mass_kg=2038.0,
+        profile="low",
+        duration_s=460.0,
+        seed=1,
+        noise_scale=3.0,
+        noise_correlation_s=0.1,
+    )
+    t0 = float(res.truth["t0"])
+    frames = list(res.frames)
+    first = [f for f in frames if f.timestamp < t0 + 400.0]
+    rest = [f for f in frames if f.timestamp >= t0 + 400.0]
+    p1 = Pipeline(cfg, db)
+    list(feed_batches(p1, first))
+    assert p1.inband_used is not None
+    state = p1.state_dict()
+    assert state["inband"]["std"] == pytest.approx(p1.inband_used[0])
+    p2 = Pipeline(cfg, db)
+    p2.load_state(state)
+    list(feed_batches(p2, rest))
+    assert p2.inband.estimate(t0 + 460.0) is None  # 60 s: not measured here yet
+    assert p2.estimator.noise_std[1] == pytest.approx(p1.inband_used[0], rel=0.05)
+    p3 = Pipeline(cfg, db)
+    p3.load_state({**state, "inband": None})
+    list(feed_batches(p3, rest))
+    assert p3.estimator.noise_std[1] < 0.2 * p1.inband_used[0]  # the meter's white value
+    with pytest.raises(ValueError, match="bad inband std"):
+        Pipeline(cfg, db).load_state({**state, "inband": {"std": -1.0}})

@@ -277,6 +277,8 @@ class Pipeline:
             self.inband = InbandNoise(len(self.noise_std) - 1, lag, self.rate, A_CAN_COLUMN)
         #: the in-band std used in place of the meter's, and the meter's (None: not replaced)
         self.inband_used: tuple[float, float] | None = None
+        #: the in-band std a saved state used, until the rows here measure it (None: none)
+        self._inband_restored: float | None = None
         self._regress = Regressor(cfg)
         self._rstate = RegressState()
         self._fstate = lowpass.FilterState(self.sos, 9)
@@ -437,7 +439,8 @@ class Pipeline:
         heading and yaw-rate offset (the wind columns of its rows are in that heading's frame; a
         parked car does not turn, so the heading carries on), and the gate's tyre scales (used
         until 2 min of calm driving have relearnt them: a changed wheel costs no more than
-        without them)."""
+        without them), and the accelerometer's in-band std where it replaced the meter's (used
+        until the rows of the next run measure it)."""
         r = self._rstate
         g = self._gstate
         return {
@@ -446,6 +449,7 @@ class Pipeline:
             "heading": {"psi": r.heading, "yaw_offset": r.yaw_offset, "sums": list(r.offset_sums)},
             "tyres": {"scale": [float(x) for x in g.tyre_scale], "lr": float(g.tyre_lr)},
             "timing": {"learnt_delay_s": self.learnt_delay_s, "declared_s": self._declared_force},
+            "inband": {"std": self.inband_used[0] if self.inband_used else None},
             "row_model": row_model(self.cfg, self.db),
         }
 
@@ -467,6 +471,7 @@ class Pipeline:
         _check_row_model(d.get("row_model"), self.cfg, self.db)
         tyres = _tyres_from_state(d.get("tyres"))  # absent in states before tyre learning
         learnt = _delay_from_state(d.get("timing"))
+        inband = _inband_from_state(d.get("inband"))  # absent in states before it
         est_cls = type(self.estimator)
         from canmass.core.estimator import extra_column_settings
 
@@ -488,6 +493,8 @@ class Pipeline:
             self._rstate.heading, self._rstate.yaw_offset, self._rstate.offset_sums = heading
         if tyres is not None:
             self._gstate.tyre_scale, self._gstate.tyre_lr = tyres
+        if self.inband is not None:
+            self._inband_restored = inband
         self._attach_estimator()
         if learnt is not None and learnt[1] == self._declared_force:
             # learnt on top of the delay declared then; a config that now declares another one
@@ -509,7 +516,10 @@ class Pipeline:
         out = column_noise_std(self.cfg, self._gains, raw, self.hold())
         if self.inband is not None:
             col = A_CAN_COLUMN
-            found = replacement_std(out[col], self.inband.estimate(t))
+            estimate = self.inband.estimate(t)
+            if estimate is not None:
+                self._inband_restored = None  # measured here from now on
+            found = replacement_std(out[col], estimate) or self._inband_restored
             self.inband_used = None if found is None else (found, out[col])
             if found is not None:
                 out[col] = found
@@ -838,6 +848,23 @@ class Pipeline:
         self.counters["rows_used"] = self._gstate.rows_used
         if len(t):
             self.estimator.update(t, A, B)
+
+
+def _inband_from_state(d: Any) -> float | None:
+    """The saved in-band accelerometer std (None: none saved); ``ValueError`` when invalid."""
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError("pipeline state: bad inband std")
+    if d.get("std") is None:
+        return None
+    try:
+        std = float(d["std"])
+    except (TypeError, ValueError):
+        raise ValueError("pipeline state: bad inband std") from None
+    if not (math.isfinite(std) and std > 0):
+        raise ValueError("pipeline state: bad inband std")
+    return std
 
 
 def _delay_from_state(t: Any) -> tuple[float, float] | None:
