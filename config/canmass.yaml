@@ -96,7 +96,7 @@ estimator:
                                    # canmass check measures it, delay_s declares it
   inband_noise: true               # measure the accelerometer's noise in the filter's band
                                    # from the rows (lagged instrument) and use it for the TLS
-                                   # scaling where it differs from the noise_std measured
+                                   # scaling where it is larger than the noise measured
                                    # sample to sample (a sensor that is not white noise)
   overrun_model: learn             # the drivetrain's overrun (engine braking) force: learn
                                    # tells from the data whether it is T*i/(eta*r), T*i*eta/r

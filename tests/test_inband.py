@@ -82,11 +82,11 @@ def test_the_estimate_does_not_depend_on_how_the_rows_arrive() -> None:
     assert se > 0
 
 
-def test_replacement_only_beyond_two_standard_errors() -> None:
+def test_replacement_only_above_by_two_standard_errors() -> None:
     assert replacement_std(0.02, None) is None
     assert replacement_std(0.02, (0.02**2 + 1e-5, 1e-5, 5000)) is None  # within 2 se
     assert replacement_std(0.02, (0.09**2, 1e-4, 5000)) == pytest.approx(0.09)
-    assert replacement_std(0.02, (-1e-3, 1e-5, 5000)) == pytest.approx(0.002)  # the floor
+    assert replacement_std(0.02, (-1e-3, 1e-5, 5000)) is None  # smaller: not used
 
 
 def test_correlated_noise_keeps_the_std_and_has_the_correlation_time() -> None:

@@ -218,8 +218,8 @@ class EstimatorSettings:
     #: evidence is strong (``canmass.core.timing``), on top of any declared ``delay_s``
     learn_delay: bool = True
     #: measure the accelerometer's noise in the filter's band from the rows (a lagged
-    #: instrument, ``canmass.core.inband``) and use it for the TLS scaling where it differs
-    #: significantly from the sample-to-sample noise carried into the band as white noise
+    #: instrument, ``canmass.core.inband``) and use it for the TLS scaling where it is
+    #: significantly larger than the sample-to-sample noise carried into the band as white noise
     inband_noise: bool = True
     #: the drivetrain's efficiency on overrun (OVERRUN_MODEL_CHOICES): ``learn`` tells from the
     #: data whether it is 1/η (the losses follow the power flow), η (a constant efficiency) or

@@ -19,7 +19,13 @@ accelerometer's noise spectrum. Least squares is attenuated by that noise, and t
 variance σ² that makes the bias-corrected fit agree with the instrument's follows in closed form
 (:func:`implied_variance`). A jackknife over 30 s blocks of rows (rows are correlated over
 seconds) gives its standard error. The pipeline uses σ in place of the meter's extrapolation when
-the two differ by more than ``Z_USE`` standard errors (:meth:`InbandNoise.estimate`).
+it is larger by more than ``Z_USE`` standard errors (:func:`replacement_std`).
+
+Only larger: a smaller value would be right for vibration above the band, but on the urban drives
+of the benchmark (white noise, stops every minute) the instrument read the variance below 0 by
+about one standard error on every drive, with and without the simulator's disturbances, and
+there the meter's white value is the right one. Near stops and shifts the sample a lag earlier
+falls in the filter's settling after an excluded event, and its model error is in the row too.
 
 Pure state and arithmetic, no clock: blocks are cut on the rows' data time, and an estimate at
 time t uses only blocks that ended by t, so it does not depend on how the frames were batched.
@@ -39,10 +45,8 @@ WINDOW_BLOCKS = 40
 #: An estimate needs this many blocks and rows.
 MIN_BLOCKS = 6
 MIN_ROWS = 300
-#: The in-band std replaces the meter's when they differ by this many standard errors.
+#: The in-band std replaces the meter's when it is larger by this many standard errors.
 Z_USE = 2.0
-#: A replacement std is at least this share of the meter's (a variance fitted at or below 0).
-FLOOR = 0.1
 #: Filtered accelerometer samples kept before a block's ticks beyond the lag (the gate holds
 #: rows back for its look-ahead).
 RING_EXTRA_S = 4.0
@@ -204,11 +208,11 @@ class InbandNoise:
 
 def replacement_std(meter_std: float, found: tuple[float, float, int] | None) -> float | None:
     """The in-band std to use instead of the meter's ``meter_std`` (its column's filtered std),
-    or None when ``found`` (:meth:`InbandNoise.estimate`) does not differ by ``Z_USE``
+    or None when ``found`` (:meth:`InbandNoise.estimate`) does not exceed it by ``Z_USE``
     standard errors."""
     if found is None:
         return None
     var, se, _ = found
-    if abs(var - meter_std**2) <= Z_USE * se:
+    if var - meter_std**2 <= Z_USE * se:
         return None
-    return max(math.sqrt(max(var, 0.0)), FLOOR * meter_std)
+    return math.sqrt(var)

@@ -545,7 +545,7 @@ class Pipeline:
         )
         if self.inband_used:
             return head + f": {self.inband_used[0] / meter:.1f}× that, used for the TLS scaling"
-        return head + ": consistent, the meter's is used"
+        return head + ": not larger beyond 2 standard errors, the meter's is used"
 
     def measured_raw_noise(self) -> dict[str, float | None]:
         """The raw noise std measured so far per measured role (None: not enough samples)."""
