@@ -24,8 +24,9 @@ it is larger by more than ``Z_USE`` standard errors (:func:`replacement_std`).
 Only larger: a smaller value would be right for vibration above the band, but on the urban drives
 of the benchmark (white noise, stops every minute) the instrument read the variance below 0 by
 about one standard error on every drive, with and without the simulator's disturbances, and
-there the meter's white value is the right one. Near stops and shifts the sample a lag earlier
-falls in the filter's settling after an excluded event, and its model error is in the row too.
+there the meter's white value is the right one. A likely cause (not verified): near stops the
+sample a lag earlier falls in the filter's settling after an excluded event (braking), whose
+model error is in the row too, so the instrument is not quite independent of the row's error.
 
 Pure state and arithmetic, no clock: blocks are cut on the rows' data time, and an estimate at
 time t uses only blocks that ended by t, so it does not depend on how the frames were batched.
