@@ -508,34 +508,41 @@ class Pipeline:
         self._note_stop = getattr(self.estimator, "note_stop", None)
 
     def measured_noise_std(self, t: float) -> list[float] | None:
-        """Column noise stds with the raw stds measured up to data time ``t`` (None: none yet)."""
+        """Column noise stds with the raw stds measured up to data time ``t`` (None: none yet),
+        the accelerometer's replaced by its in-band std where that is larger
+        (:mod:`canmass.core.inband`; until the rows measure it, the one a restored state used)."""
+        out = self._white_noise_std(t)
+        if out is None or self.inband is None:
+            return out
+        col = A_CAN_COLUMN
+        estimate = self.inband.estimate(t)
+        if estimate is not None:
+            self._inband_restored = None  # measured here from now on
+        found = replacement_std(out[col], estimate) or self._inband_restored
+        self.inband_used = None if found is None else (found, out[col])
+        if found is not None:
+            out[col] = found
+        return out
+
+    def _white_noise_std(self, t: float) -> list[float] | None:
+        """Column noise stds from the raw stds measured up to ``t``, as white noise."""
         self.noise.advance(t)
         raw = {role: s for role, s in self.measured_raw_noise().items() if s is not None}
         if not raw:
             return None
-        out = column_noise_std(self.cfg, self._gains, raw, self.hold())
-        if self.inband is not None:
-            col = A_CAN_COLUMN
-            estimate = self.inband.estimate(t)
-            if estimate is not None:
-                self._inband_restored = None  # measured here from now on
-            found = replacement_std(out[col], estimate) or self._inband_restored
-            self.inband_used = None if found is None else (found, out[col])
-            if found is not None:
-                out[col] = found
-        return out
+        return column_noise_std(self.cfg, self._gains, raw, self.hold())
 
     def inband_note(self) -> str | None:
-        """One line on the accelerometer's in-band noise for a person (replay's summary,
-        ``canmass check``), or None before the rows measure it."""
+        """One line on the accelerometer's in-band noise at the end of the data for a person
+        (replay's summary, ``canmass check``), or None before the rows measure it."""
         if self.inband is None or self.last_data_ts is None:
             return None
         found = self.inband.estimate(self.last_data_ts)
-        white = self.measured_noise_std(self.last_data_ts)
+        white = self._white_noise_std(self.last_data_ts)
         if found is None or white is None:
             return None
         var, se, rows = found
-        meter = self.inband_used[1] if self.inband_used else white[A_CAN_COLUMN]
+        meter = white[A_CAN_COLUMN]
         std = math.sqrt(max(var, 0.0))
         se_std = se / (2.0 * max(std, meter))  # d(σ) = d(σ²)/(2σ)
         head = (
@@ -543,8 +550,8 @@ class Pipeline:
             f"(lagged instrument, {rows} rows) against {meter:.4f} from its sample-to-sample "
             "noise as white noise"
         )
-        if self.inband_used:
-            return head + f": {self.inband_used[0] / meter:.1f}× that, used for the TLS scaling"
+        if replacement_std(meter, found) is not None:
+            return head + f": {std / meter:.1f}× that, used for the TLS scaling"
         return head + ": not larger beyond 2 standard errors, the meter's is used"
 
     def measured_raw_noise(self) -> dict[str, float | None]:
