@@ -133,7 +133,7 @@ def main(args: argparse.Namespace) -> int:
         noise = noise_summary(pipe)
         if noise:
             print(noise, file=sys.stderr)
-        inband = getattr(pipe, "inband_note", lambda: None)()
+        inband = pipe.inband_note()
         if inband:
             print(f"  {inband}", file=sys.stderr)
         learnt = pipe.learnt_delay_note()

@@ -103,6 +103,7 @@ from scipy.special import stdtrit
 from canmass.config import Config, EstimatorSettings
 from canmass.core.outliers import MAD_TO_SIGMA, outlier_treatment, relative_excitation
 from canmass.core.regress import (
+    A_CAN_COLUMN,
     N_MODEL_COLUMNS,
     extra_channels,
     overrun_column,
@@ -125,7 +126,7 @@ __all__ = [
 ]
 
 N_INPUTS = N_MODEL_COLUMNS  #: the paper's columns of A (eq. 13); extra ones follow
-MASS_INDEX = 1
+MASS_INDEX = A_CAN_COLUMN  #: m multiplies a_CAN (eq. 13)
 DRAG_INDEX = 2  #: c_x
 EXACT_COLUMNS = (0,)
 STATE_VERSION = 3
